@@ -1,0 +1,48 @@
+# artdeco-lite: two commands for a fresh machine (Python 3.11 + pip + git).
+#   make demo   set up .venv (if missing) and run the main job  -> outputs/demo/
+#   make test   set up .venv (if missing) and run tests + notebooks (nbval)
+#   make lab    open JupyterLab on notebooks/
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+# torch is pinned to the CPU wheel this machine kind ships on local disk; the package itself asks for a range.
+TORCH_PIN ?= torch==2.13.0
+
+# Headless plotting: VTK falls back to EGL (Mesa) when no display exists.
+ifeq ($(DISPLAY),)
+export VTK_DEFAULT_OPENGL_WINDOW := vtkEGLRenderWindow
+export PYVISTA_OFF_SCREEN := true
+endif
+
+.PHONY: setup demo test test-fast lab notebooks benchmarks clean
+
+$(VENV)/.installed: pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet "$(TORCH_PIN)"
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $@
+
+setup: $(VENV)/.installed
+
+demo: setup
+	$(PY) -m artdeco_lite demo
+
+test: setup
+	$(PY) -m pytest tests --nbval-lax notebooks
+
+test-fast: setup
+	$(PY) -m pytest tests
+
+lab: setup
+	$(VENV)/bin/jupyter lab notebooks/
+
+# Re-execute every notebook in place (stores outputs for readers).
+notebooks: setup
+	for nb in notebooks/*.ipynb; do $(VENV)/bin/jupyter nbconvert --to notebook --execute --inplace "$$nb" || exit 1; done
+
+benchmarks: setup
+	for b in benchmarks/*.py; do $(PY) "$$b" || exit 1; done
+
+clean:
+	rm -rf outputs .pytest_cache
