@@ -1,0 +1,7 @@
+"""``python -m artdeco_lite ...`` (and the ``artdeco-lite`` script): see :mod:`artdeco_lite.cli`."""
+import sys
+
+from .cli import main
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,212 @@
+"""Command line: ``python -m artdeco_lite {list, info, detailize, train, evaluate, demo}`` (argparse).
+
+Any bad input (wrong shape, non-binary or empty grid, NaN, unknown detailizer, unknown prompt word, missing
+file, bad suffix, bad option) prints exactly one line ``error: ...`` on stderr and exits with code 2; output
+files are written atomically, so a failed command leaves no partial file.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main", "build_parser"]
+
+EXIT_BAD_INPUT = 2
+
+
+class UsageError(ValueError):
+    """Bad command-line input (reported as one ``error:`` line, exit 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse's default prints the usage too; we promise exactly one line
+        raise UsageError(message)
+
+
+def _one_line(msg: object) -> str:
+    return " ".join(str(msg).split())
+
+
+# --------------------------------------------------------------------------- commands
+def cmd_list(args) -> int:
+    from .api import CHECKPOINT_DIR, detailizer_info, list_detailizers
+
+    names = list_detailizers()
+    if not names:
+        print(f"no detailizer shipped in {CHECKPOINT_DIR} (train one: python -m artdeco_lite train --prompt ...)")
+    for n in names:
+        meta = detailizer_info(n)
+        print(f"{n:24s} category={meta.get('category', '?'):9s} steps={meta.get('steps', '?')}  "
+              f"prompt={meta.get('prompt', '?')!r}")
+    return 0
+
+
+def cmd_info(args) -> int:
+    from .api import detailizer_info
+
+    print(json.dumps(detailizer_info(args.name), indent=2, default=str))
+    return 0
+
+
+def load_voxels_npy(path) -> np.ndarray:
+    """Read a (k, k, k) 0/1 or bool grid from a .npy file (no pickles) and validate it -> bool (k, k, k)."""
+    from .voxels import validate_voxels
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"input file not found: {path}")
+    try:
+        a = np.load(path, allow_pickle=False)
+    except Exception as e:  # pickled object arrays, corrupt headers, ...
+        raise ValueError(f"{path} is not a readable .npy array ({type(e).__name__}: {e})") from None
+    if not isinstance(a, np.ndarray):
+        raise ValueError(f"{path} holds several arrays (.npz); save one (k, k, k) grid with np.save")
+    return validate_voxels(a, name=str(path))
+
+
+def cmd_detailize(args) -> int:
+    from .api import load_detailizer
+    from .export import check_mesh_suffix, export_mesh
+
+    check_mesh_suffix(args.out)  # before any work: a bad suffix must not cost a forward pass
+    v = load_voxels_npy(args.input)
+    det = load_detailizer(args.detailizer)
+    t0 = time.perf_counter()
+    density, albedo = det.detailize(v)
+    ms = (time.perf_counter() - t0) * 1e3
+    mesh = export_mesh(density, albedo, args.out, threshold=args.threshold, smooth=args.smooth)
+    k, K = v.shape[0], density.shape[0]
+    print(f"wrote {args.out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces "
+          f"({k}^3 -> {K}^3 in {ms:.0f} ms, iso-level {args.threshold:g})")
+    return 0
+
+
+def cmd_train(args) -> int:
+    import dataclasses
+
+    from .text import prompt_categories  # the toy vocabulary: ValueError on an unknown word
+
+    cats = prompt_categories(args.prompt)  # before any slow work; "furniture" -> ("chair", "table")
+    from .toy_prior import load_toy_prior
+    from .train import TrainConfig, train_detailizer
+
+    out = Path(args.out) if args.out else Path("outputs") / "checkpoints" / f"{_slug(args.prompt)}.pt"
+    if out.suffix != ".pt":
+        raise UsageError(f"--out must end in .pt; got {out}")
+    kwargs = {"prompt": args.prompt, "seed": args.seed, "out_dir": args.run_dir}
+    if args.category is not None:
+        kwargs["category"] = args.category
+    elif len(cats) == 1:
+        kwargs["category"] = cats[0]
+    else:
+        kwargs["categories"] = cats
+    if args.steps is not None:
+        kwargs["steps"] = args.steps
+    cfg = TrainConfig(**kwargs)  # ValueError on a bad category / step count
+    guidance = load_toy_prior()
+    t0 = time.perf_counter()
+    det = train_detailizer(cfg, guidance).detailizer
+    wall = time.perf_counter() - t0
+    out.parent.mkdir(parents=True, exist_ok=True)
+    det.save(out, wall_time_s=round(wall, 1), config=dataclasses.asdict(cfg))  # + the trainer's metadata
+    print(f"wrote {out} ({cfg.steps} steps in {wall:.0f} s); use it with --detailizer {out}, or copy it to "
+          f"data/checkpoints/ to list it")
+    return 0
+
+
+def _slug(text: str) -> str:
+    return "_".join("".join(c if c.isalnum() else " " for c in text.lower()).split()) or "detailizer"
+
+
+def cmd_evaluate(args) -> int:
+    from .api import list_detailizers, load_detailizer
+    from .demo import SUMMARY_COLUMNS, evaluate_detailizer, format_table, judge_missing, summarize, test_shapes
+
+    if args.n_shapes < 1:
+        raise UsageError(f"--n-shapes must be >= 1; got {args.n_shapes}")
+    names = list_detailizers() if args.detailizer == "all" else [args.detailizer]
+    if not names:
+        raise ValueError("no detailizer shipped in data/checkpoints; pass --detailizer PATH.pt")
+    dets = [(n, load_detailizer(n)) for n in names]  # validate every name before the slow part
+    if not args.no_style and judge_missing():
+        print(judge_missing())
+    summary = []
+    for name, det in dets:
+        meta = det.metadata
+        category, prompt = meta.get("category", "chair"), meta.get("prompt", "")
+        shapes = test_shapes(category, args.n_shapes, int(meta.get("k", 16)))
+        rows = evaluate_detailizer(det, shapes, prompt, progress=str(name), style=not args.no_style)
+        summary.append(summarize(str(name), prompt, rows))
+    print(format_table(summary, SUMMARY_COLUMNS))
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import DemoConfig, run_demo
+
+    run_demo(DemoConfig(out=Path(args.out), quick=args.quick))
+    return 0
+
+
+# --------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    from .export import EXPORT_THRESHOLD
+
+    p = _Parser(prog="python -m artdeco_lite", description="ART-DECO-lite: text-guided 3D detailizers on a CPU.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("list", help="list the shipped detailizers")
+    s.set_defaults(func=cmd_list)
+
+    s = sub.add_parser("info", help="show one detailizer's metadata (prompt, category, steps, seed, ...)")
+    s.add_argument("name", help="shipped name or path to a .pt checkpoint")
+    s.set_defaults(func=cmd_info)
+
+    s = sub.add_parser("detailize", help="coarse voxels (.npy) -> detailed mesh (.glb/.ply/.obj)")
+    s.add_argument("input", metavar="IN.npy", help="(k, k, k) bool or 0/1 array indexed [x, y, z], z up")
+    s.add_argument("--detailizer", required=True, help="shipped name (see `list`) or path to a .pt checkpoint")
+    s.add_argument("--out", required=True, help="output mesh; format from the suffix: .glb, .ply or .obj")
+    s.add_argument("--threshold", type=float, default=EXPORT_THRESHOLD,
+                   help=f"iso-level of the surface in density units (default {EXPORT_THRESHOLD:g}, the paper's "
+                        "occupancy threshold; lower keeps more faint material)")
+    s.add_argument("--smooth", action="store_true", help="Taubin-smooth the mesh")
+    s.set_defaults(func=cmd_detailize)
+
+    s = sub.add_parser("train", help="train a detailizer for a prompt with SDS and the toy prior")
+    s.add_argument("--prompt", required=True, help='e.g. "a wooden chair" (toy vocabulary)')
+    s.add_argument("--category", default=None, help="coarse training shapes (default: the prompt's category)")
+    s.add_argument("--steps", type=int, default=None, help="SDS steps (default: the trainer's)")
+    s.add_argument("--out", default=None, help="checkpoint path (default outputs/checkpoints/<prompt>.pt)")
+    s.add_argument("--seed", type=int, default=0, help="seed (same seed, same result)")
+    s.add_argument("--run-dir", default=None, help="folder for previews and the resumable checkpoint.pt")
+    s.set_defaults(func=cmd_train)
+
+    s = sub.add_parser("evaluate", help="Strict/Loose-IoU, style score and speed on the test split")
+    s.add_argument("--detailizer", default="all", help="shipped name, path, or `all` (default)")
+    s.add_argument("--n-shapes", type=int, default=10, help="test shapes per detailizer (default 10, the paper's)")
+    s.add_argument("--no-style", action="store_true", help="skip rendering + the toy judge (IoU and speed only)")
+    s.set_defaults(func=cmd_evaluate)
+
+    s = sub.add_parser("demo", help="the main job: detailize test shapes, meshes + picture sheet, live SDS run")
+    s.add_argument("--out", default="outputs/demo", help="output folder (default outputs/demo)")
+    s.add_argument("--quick", action="store_true", help="one shape per detailizer and a very short live run")
+    s.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv=None) -> int:
+    """Entry point; returns the exit code (0 ok, 2 bad input)."""
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except (ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as e:
+        print(f"error: {_one_line(e)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ImportError as e:
+        print(f"error: a required part of artdeco_lite is not available: {_one_line(e)}", file=sys.stderr)
+        return 1

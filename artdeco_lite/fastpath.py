@@ -1,0 +1,169 @@
+"""Fast CPU inference for the detailizer: bf16 kernels, channels_last_3d and cropping to the mask.
+
+Used by :meth:`artdeco_lite.networks.Detailizer.detailize` (the editor and the demo); training
+(:meth:`Detailizer.forward`) never goes through here. Three independent tricks:
+
+1. **bf16 autocast** (``torch.autocast("cpu", dtype=torch.bfloat16)``): on CPUs with AVX512-BF16 / AMX the
+   oneDNN 3D convolutions run several times faster than fp32. Chosen automatically where the CPU has such
+   instructions; ``ARTDECO_DISABLE_BF16=1`` forces fp32 everywhere. Outputs differ from fp32 by bf16 rounding
+   (about 3 significant digits), which is far below what changes a thresholded shape.
+2. **channels_last_3d** memory format, the layout oneDNN's fast kernels want (no reorders per layer).
+3. **Cropping** (exact): the CNNs are fully convolutional with a receptive field of ``r`` coarse voxels
+   (r = 9 for the official layout). Outputs inside the mask depend only on inputs within r coarse voxels of the
+   mask's support, so running the networks on that bounding box plus an r-voxel margin (clamped to the grid, where
+   the crop border *is* the grid border and the zero padding is the same) gives the same values inside the mask.
+   The crop is in whole coarse voxels, so the two x2 transposed convolutions stay aligned (a shift by one
+   coarse voxel shifts the output by exactly 4 fine voxels).
+
+Departure from the paper: none in the maths; this is an implementation detail of inference only.
+"""
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+
+import numpy as np
+import torch
+
+from .voxels import downsample_max_t
+
+__all__ = ["BF16_PATH", "FP32_PATH", "bf16_disabled", "bf16_is_fast", "choose_path", "describe", "crop_box",
+           "run_detailizer"]
+
+BF16_PATH = "bf16+channels_last"
+FP32_PATH = "fp32"
+ENV_DISABLE = "ARTDECO_DISABLE_BF16"
+
+
+def bf16_disabled() -> bool:
+    """True when the environment variable ``ARTDECO_DISABLE_BF16`` is set to 1/true/yes (read on every call)."""
+    return os.environ.get(ENV_DISABLE, "").strip().lower() in ("1", "true", "yes", "on")
+
+
+@functools.lru_cache(maxsize=1)
+def _cpu_bf16_flags() -> tuple[str, ...]:
+    """The bf16-related CPU flags from /proc/cpuinfo (Linux); () where that file does not exist."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    return tuple(sorted(flags & {"avx512_bf16", "amx_bf16", "amx_tile"}))
+    except OSError:
+        pass
+    return ()
+
+
+@functools.lru_cache(maxsize=1)
+def bf16_is_fast() -> bool:
+    """Whether this CPU has native bf16 matrix instructions that oneDNN uses (AVX512-BF16 or AMX).
+
+    ``torch.ops.mkldnn._is_mkldnn_bf16_supported()`` only says bf16 *works* (it may be emulated and slow on plain
+    AVX512), so we also ask for the instruction flags. Not cached against the environment switch (see
+    :func:`choose_path`).
+    """
+    try:
+        supported = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        supported = False
+    return supported and bool({"avx512_bf16", "amx_bf16"} & set(_cpu_bf16_flags()))
+
+
+def choose_path(fast: bool | None = None) -> str:
+    """Which kernels to use: ``fast=True`` -> bf16, ``False`` -> fp32, ``None`` -> bf16 where it is fast.
+
+    ``ARTDECO_DISABLE_BF16=1`` forces :data:`FP32_PATH` whatever ``fast`` says.
+    """
+    if fast not in (True, False, None):
+        raise ValueError(f"fast must be True, False or None (auto); got {fast!r}")
+    if bf16_disabled() or fast is False:
+        return FP32_PATH
+    if fast is None and not bf16_is_fast():
+        return FP32_PATH
+    return BF16_PATH
+
+
+def describe() -> str:
+    """One line: torch version, threads, CPU capability, bf16 flags, environment switch, and the auto path."""
+    try:
+        cap = torch.backends.cpu.get_cpu_capability()
+    except AttributeError:  # older torch
+        cap = "unknown"
+    flags = ",".join(_cpu_bf16_flags()) or "none"
+    env = os.environ.get(ENV_DISABLE, "unset")
+    return (f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU capability {cap}, "
+            f"bf16 flags {flags}, bf16 fast: {'yes' if bf16_is_fast() else 'no'}, {ENV_DISABLE}={env} "
+            f"-> auto path: {choose_path(None)}")
+
+
+def crop_box(mask: torch.Tensor, factor: int, margin: int) -> tuple[tuple[int, int], ...] | None:
+    """Coarse-voxel crop ``((x0, x1), (y0, y1), (z0, z1))`` covering the mask's support plus ``margin``.
+
+    Args:
+        mask: (1, 1, K, K, K) structure mask.
+        factor: K / k.
+        margin: receptive-field radius in coarse voxels.
+    Returns:
+        The box clamped to [0, k), or None where the mask is empty.
+    """
+    coarse = downsample_max_t(mask, factor)[0, 0] > 0  # (k, k, k) coarse cells touched by the mask
+    if not bool(coarse.any()):
+        return None
+    idx = np.argwhere(coarse.numpy())
+    k = coarse.shape[0]
+    lo, hi = idx.min(0) - margin, idx.max(0) + 1 + margin
+    return tuple((max(0, int(a)), min(k, int(b))) for a, b in zip(lo, hi))
+
+
+@contextlib.contextmanager
+def _kernels(model: torch.nn.Module, path: str):
+    """Autocast + channels_last weights for the bf16 path; restores the weights' layout afterwards."""
+    if path != BF16_PATH:
+        yield
+        return
+    model.to(memory_format=torch.channels_last_3d)
+    try:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            yield
+    finally:
+        model.to(memory_format=torch.contiguous_format)
+
+
+def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool = True):
+    """Inference forward of a :class:`~artdeco_lite.networks.Detailizer` on one grid.
+
+    Args:
+        model: the detailizer (already in eval mode; call under ``torch.inference_mode``).
+        v: (1, 1, k, k, k) float occupancy.
+        fast: see :func:`choose_path`.
+        crop: run on the mask's bounding box + receptive field only (exact inside the mask).
+    Returns:
+        density (1, 1, K, K, K) float32, albedo (1, 3, K, K, K) float32 (0 outside the crop), path str.
+        Also sets ``model.last_crop`` to the coarse box used (None = the whole grid).
+    """
+    path = choose_path(fast)
+    f = model.config.factor
+    mask = model.mask(v)  # (1, 1, K, K, K)
+    box = crop_box(mask, f, model.receptive_field()) if crop else None
+    k = v.shape[-1]
+    if box is not None and all(b == (0, k) for b in box):
+        box = None  # the crop would be the whole grid
+    model.last_crop = box
+    if box is None:
+        v_in, m_in = v, mask
+    else:
+        (x0, x1), (y0, y1), (z0, z1) = box
+        v_in = v[..., x0:x1, y0:y1, z0:z1]
+        m_in = mask[..., f * x0:f * x1, f * y0:f * y1, f * z0:f * z1]
+    if path == BF16_PATH:
+        v_in = v_in.contiguous(memory_format=torch.channels_last_3d)
+    with _kernels(model, path):
+        d, a = model.heads(v_in, m_in)  # fp32 outputs (heads casts the logits to float)
+    if box is None:
+        return d.contiguous(), a.contiguous(), path
+    density = torch.zeros_like(mask)
+    albedo = mask.new_zeros((1, a.shape[1]) + mask.shape[2:])
+    density[..., f * x0:f * x1, f * y0:f * y1, f * z0:f * z1] = d
+    albedo[..., f * x0:f * x1, f * y0:f * y1, f * z0:f * z1] = a
+    return density, albedo, path

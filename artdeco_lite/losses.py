@@ -1,0 +1,231 @@
+"""The losses of paper §3.2: multi-view SDS (Eq. (1)), the mask regulariser (Eq. (2)) and their sum (Eq. (3)).
+
+Everything here talks to the prior only through :class:`artdeco_lite.guidance.Guidance`
+(``schedule``, ``encode_images``, ``predict_noise_cfg``), so the toy prior, :class:`GaussianGuidance` and a
+real MVDream adapter are interchangeable.
+
+Two forms of SDS, both with one diffusion time t per group of ``guidance.num_views`` views (MVDream denoises
+the 4 views of a group jointly at one t), classifier-free guidance (CFG) ``eps = eps_u + s (eps_c - eps_u)``
+and the prior wrapped in ``torch.no_grad`` (it never receives gradients):
+
+* :func:`sds_loss_eps` -- the classic DreamFusion / threestudio form: ``grad = w(t) (eps_hat - eps)``,
+  ``target = (x - grad).detach()``, ``loss = 0.5 * sum((x - target)^2) / N``.
+* :func:`sds_loss_x0` -- the x0-reconstruction form of Eq. (1) (MVDream, official ART-DECO code):
+  ``x0_hat = (x_t - sigma_t eps_hat) / alpha_t``, ``loss = 0.5 * sum((x - x0_hat.detach())^2) / N``.
+  Since ``x_t = alpha_t x + sigma_t eps``, ``x - x0_hat = (sigma_t / alpha_t)(eps_hat - eps)``: this *is* SDS with
+  ``w(t) = sigma_t / alpha_t`` (``weighting="sigma_over_alpha"``), up to ``recon_std_rescale``.
+
+Normalisation: the official code divides the summed squares by ``latents.shape[0]`` = N, the number of
+*images* (groups x views), so ``d loss / d x = grad / N``. We do the same.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .guidance import Guidance
+
+__all__ = ["WEIGHTINGS", "SDSOutput", "sample_timesteps", "sds_weight", "sds_loss_eps", "sds_loss_x0",
+           "sds_loss", "mask_loss", "total_loss"]
+
+WEIGHTINGS = ("sds", "uniform", "fantasia3d", "sigma_over_alpha")
+
+
+@dataclass
+class SDSOutput:
+    """What an SDS call returns (for the optimiser and for logging).
+
+    Attributes
+    ----------
+    loss : Tensor, scalar
+        Differentiable w.r.t. the rendered images; ``d loss / d x = grad / N``.
+    t : Tensor (B,) long
+        The diffusion time of each view group.
+    grad : Tensor (N, C, h, w)
+        The per-image SDS gradient in the prior's space (detached).
+    grad_norm : float
+        ``grad.norm()``, for logging.
+    x0_hat : Tensor (N, C, h, w)
+        The prior's (CFG) reconstruction of the clean images (detached), for previews.
+    """
+
+    loss: torch.Tensor
+    t: torch.Tensor
+    grad: torch.Tensor
+    grad_norm: float
+    x0_hat: torch.Tensor
+
+
+def sample_timesteps(t_range: tuple[float, float], n_groups: int, num_steps: int,
+                     generator: torch.Generator | None = None) -> torch.Tensor:
+    """One integer t per view group, uniform on ``[int(t_min T), int(t_max T)]`` (threestudio's rule). -> (B,) long."""
+    t_min, t_max = (float(v) for v in t_range)
+    if not 0.0 <= t_min <= t_max <= 1.0:
+        raise ValueError(f"t_range must satisfy 0 <= t_min <= t_max <= 1; got {t_range!r}")
+    lo = min(int(t_min * num_steps), num_steps - 1)
+    hi = min(int(t_max * num_steps), num_steps - 1)
+    device = generator.device if generator is not None else "cpu"
+    return torch.randint(lo, hi + 1, (n_groups,), generator=generator, device=device)
+
+
+def sds_weight(weighting: str, guidance: Guidance, t: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """w(t), shaped to broadcast against ``like`` (N, C, h, w). t: (N,) long.
+
+    ``"sds"`` 1 - abar_t = sigma_t^2 (threestudio default), ``"uniform"`` 1, ``"fantasia3d"`` sqrt(abar_t)(1 - abar_t),
+    ``"sigma_over_alpha"`` sigma_t / alpha_t (what the x0 form implies).
+    """
+    if weighting not in WEIGHTINGS:
+        raise ValueError(f"weighting must be one of {WEIGHTINGS}; got {weighting!r}")
+    a, s = guidance.schedule.alpha_sigma(t, like=like)
+    if weighting == "sds":
+        return s**2
+    if weighting == "uniform":
+        return torch.ones_like(a)
+    if weighting == "fantasia3d":
+        return a * s**2
+    return s / a
+
+
+def _check_inputs(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w):
+    """Validate shapes; return (n_groups, cond broadcast to (N, ...))."""
+    if not isinstance(rgb, torch.Tensor) or rgb.dim() != 4 or rgb.shape[1] != 3:
+        raise ValueError(f"rgb must be a (N, 3, H, W) tensor in [0, 1]; got {getattr(rgb, 'shape', type(rgb))}")
+    n, v = rgb.shape[0], int(guidance.num_views)
+    if n % v:
+        raise ValueError(f"N = {n} rendered images is not a multiple of the prior's num_views = {v}")
+    b = n // v
+    if cond.shape[0] == n:
+        cond_n = cond
+    elif cond.shape[0] == 1:
+        cond_n = cond.expand(n, *cond.shape[1:])
+    elif cond.shape[0] == b:
+        cond_n = cond.repeat_interleave(v, dim=0)
+    else:
+        raise ValueError(f"cond must have 1, B = {b} or N = {n} rows; got shape {tuple(cond.shape)}")
+    if c2w is not None and tuple(c2w.shape) != (n, 4, 4):
+        raise ValueError(f"c2w must be (N, 4, 4) = ({n}, 4, 4) or None; got {tuple(c2w.shape)}")
+    return b, cond_n
+
+
+def _denoise(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t):
+    """Shared part of both forms: encode, pick t per group, add noise, run the prior with CFG (no grad).
+
+    Returns x (N,C,h,w, differentiable), t (B,), t per image (N,), eps, x_t, eps_cfg, eps_text.
+    """
+    b, cond_n = _check_inputs(guidance, rgb, cond, c2w)
+    if not guidance_scale >= 0:
+        raise ValueError(f"guidance_scale must be >= 0; got {guidance_scale!r}")
+    x = guidance.encode_images(rgb.float())  # (N, C, h, w) in the prior's space
+    num_steps = guidance.schedule.num_steps
+    if t is None:
+        t = sample_timesteps(t_range, b, num_steps, generator)
+    t = torch.as_tensor(t, dtype=torch.long).reshape(-1)
+    if t.shape[0] != b:
+        raise ValueError(f"t must have one entry per view group (B = {b}); got shape {tuple(t.shape)}")
+    t_img = t.repeat_interleave(guidance.num_views).to(x.device)  # (N,) one t shared by a group's views
+    gen_device = generator.device if generator is not None else "cpu"
+    with torch.no_grad():  # the prior is frozen: no graph through it, ever
+        eps = torch.randn(x.shape, generator=generator, device=gen_device).to(x.device, x.dtype)
+        x_t = guidance.schedule.add_noise(x.detach(), eps, t_img)
+        eps_cfg, eps_text, _ = guidance.predict_noise_cfg(x_t, t_img, cond_n, c2w, guidance_scale)
+    return x, t, t_img, eps, x_t, eps_cfg, eps_text
+
+
+def _finish(x: torch.Tensor, target: torch.Tensor, t: torch.Tensor, x0_hat: torch.Tensor) -> SDSOutput:
+    """loss = 0.5 * sum((x - target)^2) / N with a detached target, so d loss / d x = (x - target) / N."""
+    target = torch.nan_to_num(target.detach())
+    loss = 0.5 * ((x - target) ** 2).sum() / x.shape[0]
+    grad = (x - target).detach()
+    return SDSOutput(loss, t, grad, float(grad.norm()), x0_hat.detach())
+
+
+def sds_loss_eps(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: torch.Tensor | None,
+                 t_range: tuple[float, float] = (0.02, 0.98), guidance_scale: float = 50.0,
+                 weighting: str = "sds", generator: torch.Generator | None = None,
+                 t: torch.Tensor | None = None) -> SDSOutput:
+    """Classic SDS (DreamFusion; threestudio): ``grad = w(t) (eps_hat_cfg - eps)``.
+
+    Parameters
+    ----------
+    guidance : Guidance
+    rgb : Tensor (N, 3, H, W) in [0, 1]
+        Rendered views, N = B * guidance.num_views, group-major; differentiable.
+    cond : Tensor (N, ...), (B, ...) or (1, ...)
+        ``guidance.encode_prompt`` output, broadcast to one row per image.
+    c2w : Tensor (N, 4, 4) or None
+        Camera-to-world matrices (for a camera-conditioned prior such as MVDream).
+    t_range : (t_min, t_max)
+        Fractions of the diffusion steps T; t is drawn uniformly per group.
+    guidance_scale : float
+        CFG scale s (official: 50).
+    weighting : one of :data:`WEIGHTINGS`
+    generator : torch.Generator, optional
+        Source of t and eps (for reproducible runs).
+    t : Tensor (B,), optional
+        Fixed timesteps instead of sampling (tests, teaching).
+    """
+    x, t, t_img, eps, x_t, eps_cfg, _ = _denoise(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t)
+    w = sds_weight(weighting, guidance, t_img, like=x)
+    grad = torch.nan_to_num(w * (eps_cfg - eps))
+    x0_hat = guidance.schedule.predict_x0(x_t, eps_cfg, t_img)
+    return _finish(x, x.detach() - grad, t, x0_hat)
+
+
+def sds_loss_x0(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: torch.Tensor | None,
+                t_range: tuple[float, float] = (0.02, 0.98), guidance_scale: float = 50.0,
+                recon_std_rescale: float = 0.5, generator: torch.Generator | None = None,
+                t: torch.Tensor | None = None) -> SDSOutput:
+    """x0-reconstruction SDS, paper Eq. (1) / official code: ``loss = 0.5 * sum((x - x0_hat.detach())^2) / N``.
+
+    ``x0_hat`` is reconstructed from the CFG noise estimate. With ``recon_std_rescale = r > 0`` it is replaced by
+    ``r * x0_hat * std(x0_hat_text) / std(x0_hat) + (1 - r) * x0_hat``, the std taken over each view group
+    (views, channels, pixels; ``x0_hat_text`` uses the text-only estimate). This tames the over-saturation that
+    CFG 50 causes. With r = 0 the gradient is exactly SDS with ``w(t) = sigma_t / alpha_t``.
+
+    Parameters are those of :func:`sds_loss_eps`, with ``recon_std_rescale`` in [0, 1] (official: 0.5) in place
+    of ``weighting``.
+    """
+    if not 0.0 <= recon_std_rescale <= 1.0:
+        raise ValueError(f"recon_std_rescale must lie in [0, 1]; got {recon_std_rescale!r}")
+    x, t, t_img, eps, x_t, eps_cfg, eps_text = _denoise(guidance, rgb, cond, c2w, t_range, guidance_scale,
+                                                          generator, t)
+    sched = guidance.schedule
+    x0_hat = sched.predict_x0(x_t, eps_cfg, t_img)  # (N, C, h, w)
+    if recon_std_rescale > 0:
+        v = int(guidance.num_views)
+        x0_text = sched.predict_x0(x_t, eps_text, t_img)
+        grouped = lambda z: z.reshape(-1, v * z[0].numel())  # noqa: E731  (B, V*C*h*w)
+        factor = (grouped(x0_text).std(dim=1) + 1e-8) / (grouped(x0_hat).std(dim=1) + 1e-8)  # (B,)
+        factor = factor.repeat_interleave(v).view(-1, 1, 1, 1)
+        x0_hat = recon_std_rescale * (x0_hat * factor) + (1.0 - recon_std_rescale) * x0_hat
+    return _finish(x, x0_hat, t, x0_hat)
+
+
+SDS_FORMS = ("x0", "eps")
+
+
+def sds_loss(form: str, guidance: Guidance, rgb, cond, c2w, *, t_range, guidance_scale, generator=None,
+             weighting: str = "sds", recon_std_rescale: float = 0.5, t=None) -> SDSOutput:
+    """Dispatch to :func:`sds_loss_x0` (``form="x0"``, official) or :func:`sds_loss_eps` (``form="eps"``)."""
+    if form == "x0":
+        return sds_loss_x0(guidance, rgb, cond, c2w, t_range, guidance_scale, recon_std_rescale, generator, t)
+    if form == "eps":
+        return sds_loss_eps(guidance, rgb, cond, c2w, t_range, guidance_scale, weighting, generator, t)
+    raise ValueError(f"SDS form must be one of {SDS_FORMS}; got {form!r}")
+
+
+def mask_loss(opacity: torch.Tensor, coarse_opacity: torch.Tensor) -> torch.Tensor:
+    """Eq. (2): ``L_reg = mean((m - m_hat)^2)`` between the rendered opacity of the detailed shape and that of the
+    coarse voxels from the same cameras. Both (N, 1, H, W) (any equal shapes)."""
+    if opacity.shape != coarse_opacity.shape:
+        raise ValueError(f"opacity {tuple(opacity.shape)} and coarse_opacity {tuple(coarse_opacity.shape)} "
+                         "must have the same shape (render both from the same cameras at the same size)")
+    return ((opacity.float() - coarse_opacity.float().detach()) ** 2).mean()
+
+
+def total_loss(l_sds: torch.Tensor, l_reg: torch.Tensor, lambda_reg: float) -> torch.Tensor:
+    """Eq. (3): ``L = L_SDS + lambda_reg * L_reg``."""
+    if not lambda_reg >= 0:
+        raise ValueError(f"lambda_reg must be >= 0; got {lambda_reg!r}")
+    return l_sds + lambda_reg * l_reg

@@ -1,0 +1,234 @@
+"""The detailizer of paper §3.1: two upsampling 3D CNNs, G_d (density) and G_a (albedo), plus the structure mask.
+
+Layout (supplementary "Network architecture"; official ``threestudio/models/networks.py``, class ``DECORGAN``)::
+
+    coarse k^3, 1 ch
+      conv 3^3 dil 1 -> w     conv 3^3 dil 2 -> 2w    conv 3^3 dil 2 -> 4w
+      conv 3^3 dil 1 -> 4w    conv 3^3 dil 1 -> 8w                         (all at k^3, padding = dilation)
+      convT 4^3 s2 p1 -> 4w   (2k)^3     conv 3^3 -> 4w
+      convT 4^3 s2 p1 -> 2w   (4k)^3     conv 3^3 -> out_channels         (K = 4k)
+    LeakyReLU(0.02) after every layer but the last.
+
+The official code uses w = 64 (about 18.7M parameters per network, ~1.5 TMAC per forward at 32^3 -> 128^3);
+the toy default here is w = 8 (k = 16 -> K = 64), which trains on a laptop CPU.
+
+Density  v_d = softplus(G_d(v)) * v_m      (§3.1: v'_d in [0, inf), masked by v_m)
+Albedo   v_a = sigmoid(G_a(v))              (§3.1: v_a in [0, 1]^3, not masked, as in the paper)
+
+``forward`` is the differentiable path the trainer uses; ``detailize`` is the numpy-in / numpy-out inference
+path used by the editor and the demo, which can take the fast path of :mod:`artdeco_lite.fastpath`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .voxels import DILATE_MODES, structure_mask_t, validate_voxels
+
+__all__ = ["UpsampleCNN", "DetailizerConfig", "DetailizerOutput", "Detailizer", "receptive_field_of"]
+
+COARSE_DILATIONS = (1, 2, 2, 1, 1)  # official DECORGAN encoder dilations
+COARSE_WIDTHS = (1, 2, 4, 4, 8)  # multiples of w for the five coarse convs (64,128,256,256,512 at w=64)
+
+
+class UpsampleCNN(nn.Module):
+    """One upsampling network (G_d or G_a): (B, in_channels, k, k, k) -> (B, out_channels, 4k, 4k, 4k), raw logits.
+
+    Fully convolutional: any k works. See the module docstring for the layer layout.
+    """
+
+    def __init__(self, in_channels: int = 1, out_channels: int = 1, width: int = 8, slope: float = 0.02):
+        super().__init__()
+        if int(width) != width or width < 1:
+            raise ValueError(f"width must be a positive integer; got {width!r}")
+        w = int(width)
+        layers: list[nn.Module] = []
+        c = in_channels
+        for mult, d in zip(COARSE_WIDTHS, COARSE_DILATIONS):  # five 3^3 convs at k^3, size kept
+            layers.append(nn.Conv3d(c, mult * w, 3, padding=d, dilation=d))
+            c = mult * w
+        for c_out in (4 * w, 2 * w):  # twice: x2 upsampling, then a 3^3 conv at the new resolution
+            layers.append(nn.ConvTranspose3d(c, c_out, 4, stride=2, padding=1))
+            c = c_out
+            layers.append(nn.Conv3d(c, c, 3, padding=1))
+        layers[-1] = nn.Conv3d(c_out, out_channels, 3, padding=1)  # the last conv maps to the outputs
+        self.layers = nn.ModuleList(layers)
+        self.slope = slope
+        self.width, self.in_channels, self.out_channels = w, in_channels, out_channels
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x: (B, C_in, k, k, k) -> (B, C_out, 4k, 4k, 4k) pre-activation output."""
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < len(self.layers) - 1:
+                x = F.leaky_relu(x, self.slope, inplace=not x.requires_grad)
+        return x
+
+    def num_params(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+def receptive_field_of(layers) -> int:
+    """Receptive-field radius in coarse voxels, from the layer list (Conv3d / ConvTranspose3d).
+
+    Returns r such that every output voxel lying in coarse cell c depends only on input voxels within Chebyshev
+    distance r of c. Computed by walking an index interval backwards through the layers.
+    """
+    convs = [m for m in layers if isinstance(m, (nn.Conv3d, nn.ConvTranspose3d))]
+    scale = 1  # output voxels per coarse voxel
+    for m in convs:
+        scale *= m.stride[0] if isinstance(m, nn.ConvTranspose3d) else 1
+    lo, hi = 0, scale - 1  # output indices belonging to coarse cell c = 0
+    for m in reversed(convs):
+        k, s, p, d = m.kernel_size[0], m.stride[0], m.padding[0], m.dilation[0]
+        if isinstance(m, nn.ConvTranspose3d):  # out[o] gets in[i] * W[o + p - s*i], 0 <= o + p - s*i <= d*(k-1)
+            lo, hi = -((-(lo + p - d * (k - 1))) // s), (hi + p) // s
+        else:  # out[o] reads in[o*s - p + d*j], j = 0..k-1  (stride 1 here)
+            lo, hi = lo * s - p, hi * s - p + d * (k - 1)
+    return max(-lo, hi)
+
+
+@dataclass
+class DetailizerConfig:
+    """Hyper-parameters of the detailizer (paper §3.1 + supplementary)."""
+
+    width: int = 8  # w, channels of the first conv; the paper / official code use 64 (toy default: 8)
+    factor: int = 4  # K / k; fixed by the two x2 transposed convs (paper: 32 -> 128)
+    mask_dilate: str = "coarse"  # structure mask: paper text "coarse"; official code "fine" (stage 1) / "none" (stage 2)
+    density_bias: float = 0.0  # added to G_d's logits before softplus; official: none (0.0)
+    leaky_slope: float = 0.02  # LeakyReLU negative slope (official: 0.02)
+    albedo_channels: int = 3  # RGB
+
+    def __post_init__(self):
+        if int(self.width) != self.width or self.width < 1:
+            raise ValueError(f"width must be a positive integer; got {self.width!r}")
+        if self.factor != 4:
+            raise ValueError(f"factor is fixed to 4 by the architecture (two x2 transposed convs); got {self.factor!r}")
+        if self.mask_dilate not in DILATE_MODES:
+            raise ValueError(f"mask_dilate must be one of {DILATE_MODES}; got {self.mask_dilate!r}")
+
+
+class DetailizerOutput(NamedTuple):
+    density: torch.Tensor  # (B, 1, K, K, K) >= 0, zero outside the mask
+    albedo: torch.Tensor  # (B, 3, K, K, K) in [0, 1]
+    mask: torch.Tensor  # (B, 1, K, K, K) binary structure mask v_m
+
+
+class Detailizer(nn.Module):
+    """G_d + G_a + structure mask. ``Detailizer()`` (toy, w=8), ``Detailizer(width=64)`` or ``Detailizer(cfg)``."""
+
+    def __init__(self, config: DetailizerConfig | None = None, **kwargs):
+        super().__init__()
+        if config is None:
+            config = DetailizerConfig(**kwargs)
+        elif kwargs:
+            config = dataclasses.replace(config, **kwargs)
+        self.config = config
+        self.G_d = UpsampleCNN(1, 1, config.width, config.leaky_slope)
+        self.G_a = UpsampleCNN(1, config.albedo_channels, config.width, config.leaky_slope)
+        self.metadata: dict = {}
+        self.last_path: str | None = None  # which kernels `detailize` used last ("bf16+channels_last", "fp32", ...)
+
+    # ------------------------------------------------------------------ differentiable path (trainer)
+    def mask(self, v: torch.Tensor) -> torch.Tensor:
+        """Structure mask v_m (§3.1): (B, 1, k, k, k) -> (B, 1, K, K, K)."""
+        return structure_mask_t(v, self.config.factor, self.config.mask_dilate)
+
+    def heads(self, v: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Run both networks and the output activations. v: (B,1,k,k,k) -> density (B,1,K,K,K), albedo (B,3,K,K,K)."""
+        density = F.softplus(self.G_d(v).float() + self.config.density_bias) * mask  # v_d = v'_d * v_m
+        albedo = torch.sigmoid(self.G_a(v).float())
+        return density, albedo
+
+    def forward(self, v: torch.Tensor) -> DetailizerOutput:
+        """v: (B, 1, k, k, k) float occupancy in {0, 1} -> DetailizerOutput (density, albedo, mask) at K = 4k."""
+        if not isinstance(v, torch.Tensor) or v.dim() != 5 or v.shape[1] != 1:
+            shape = tuple(v.shape) if hasattr(v, "shape") else type(v).__name__
+            raise ValueError(f"forward expects a (B, 1, k, k, k) float tensor; got {shape}")
+        if not v.is_floating_point():
+            v = v.float()
+        m = self.mask(v)
+        density, albedo = self.heads(v, m)
+        return DetailizerOutput(density, albedo, m)
+
+    # ------------------------------------------------------------------ inference path (editor, demo)
+    @torch.inference_mode()
+    def detailize(self, voxels, fast: bool | None = None, crop: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Detailize one coarse grid.
+
+        Parameters
+        ----------
+        voxels : array_like bool, (k, k, k) indexed [x, y, z]
+        fast : bool or None
+            True: bf16 autocast + channels_last_3d; False: plain fp32; None: auto (bf16 where the CPU has fast bf16,
+            unless ``ARTDECO_DISABLE_BF16=1``). See :mod:`artdeco_lite.fastpath`.
+        crop : bool
+            Run the CNNs only on the mask's bounding box plus the receptive field (exact inside the mask).
+
+        Returns
+        -------
+        density : float32 (K, K, K), zero outside the mask
+        albedo : float32 (K, K, K, 3) in [0, 1]  (values outside the crop are 0; they carry no density)
+        """
+        from . import fastpath  # local import: fastpath imports this module's names
+
+        v = torch.from_numpy(validate_voxels(voxels).astype(np.float32))[None, None]
+        was_training = self.training
+        self.eval()
+        try:
+            density, albedo, path = fastpath.run_detailizer(self, v, fast=fast, crop=crop)
+        finally:
+            self.train(was_training)
+        self.last_path = path
+        return density[0, 0].numpy(), np.ascontiguousarray(albedo[0].permute(1, 2, 3, 0).numpy())
+
+    # ------------------------------------------------------------------ introspection
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    def receptive_field(self) -> int:
+        """Receptive-field radius in coarse voxels (9 for the official layout), computed from the layers."""
+        return receptive_field_of(self.G_d.layers)
+
+    def summary(self, k: int = 16) -> str:
+        w = self.config.width
+        widths = ",".join(str(m * w) for m in COARSE_WIDTHS) + f" | up {4 * w},{2 * w}"
+        return (f"Detailizer(w={w}: convs {widths}; 2 nets x {self.G_d.num_params():,} = {self.num_parameters():,} "
+                f"params; k={k} -> K={k * self.config.factor}; mask={self.config.mask_dilate}; "
+                f"RF={self.receptive_field()} coarse voxels)")
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path, **metadata) -> None:
+        """Write {config, state_dict, metadata} atomically (temporary file + os.replace)."""
+        path = os.fspath(path)
+        payload = {"config": dataclasses.asdict(self.config), "state_dict": self.state_dict(),
+                   "metadata": {**self.metadata, **metadata}}
+        d = os.path.dirname(os.path.abspath(path))
+        fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp_", suffix=".pt")
+        os.close(fd)
+        try:
+            torch.save(payload, tmp)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path, map_location="cpu") -> "Detailizer":
+        """Load a file written by :meth:`save` (``torch.load(weights_only=True)``: no pickled code runs)."""
+        payload = torch.load(os.fspath(path), map_location=map_location, weights_only=True)
+        if not isinstance(payload, dict) or not {"config", "state_dict"} <= payload.keys():
+            raise ValueError(f"{path} is not a Detailizer checkpoint (expected keys config, state_dict, metadata)")
+        model = cls(DetailizerConfig(**payload["config"]))
+        model.load_state_dict(payload["state_dict"])
+        model.metadata = dict(payload.get("metadata", {}))
+        return model

@@ -1,0 +1,332 @@
+"""Differentiable volume rendering of voxel density/albedo grids (paper §3.2, x_i = R(v_d, v_a; c_i)).
+
+The volume-rendering equation (NeRF, Mildenhall et al. 2021) along a ray r(t) = o + t d,
+
+    C(r) = int T(t) sigma(t) c(t) dt,   T(t) = exp(-int_near^t sigma(s) ds),
+
+is discretised with S samples t_i and bin widths delta (alpha compositing):
+
+    alpha_i = 1 - exp(-sigma_i delta),   T_i = exp(-sum_{j<i} sigma_j delta),   w_i = T_i alpha_i,
+    rgb = sum_i w_i c_i + (1 - sum_i w_i) * background.
+
+Grids follow :mod:`artdeco_lite.voxels` (indexed [x, y, z], spanning [-1, 1]^3, voxel centres at
+``-1 + (i + 0.5) 2 / K``) and are sampled trilinearly with ``F.grid_sample(align_corners=False)``, which uses
+exactly that voxel-centre convention, with zeros outside the grid. Cameras: :mod:`artdeco_lite.cameras`.
+
+Deliberate departures from the official code (threestudio + nerfacc), all for a readable CPU renderer:
+
+* S samples per ray between the ray's entry into and exit from the [-1, 1]^3 box (bin width
+  ``(far - near) / S``), instead of a fixed step of 1.732 * 2 / 512; ``n_samples=256`` gives a similar step.
+* Stratified jitter is one random offset per ray (as nerfacc's stratified marching), shared by its samples.
+* ``background="random"`` draws one colour per *view*; the official code draws one per batch, with
+  probability 0.5, and otherwise uses a small MLP on the view direction.
+
+Speed (``skip_empty=True``; ``skip_empty=False`` is the plain dense reference): rays that miss the occupied
+box are not marched, each ray only visits the index range of samples inside that box, and the grid is only
+sampled where a sample's trilinear neighbourhood holds a non-zero density (a one-voxel dilation of the
+occupancy). Skipped samples have sigma = 0 exactly, so the picture is the same and so are the gradients wrt
+albedo and wrt every voxel inside ``occupancy`` (default ``density > 0``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .cameras import Cameras, get_rays
+from .voxels import dilate_t
+
+__all__ = ["RenderOutput", "render", "render_coarse_opacity", "ray_box_intersect", "sample_grid",
+           "composite"]
+
+COARSE_DENSITY = 100.0  # official code: the coarse mask is rendered at density mask * 100
+
+
+@dataclass
+class RenderOutput:
+    """rgb (V, 3, H, W) composited on the background; opacity (V, 1, H, W) = sum of weights (the
+    "rendered mask" m_i of Eq. (2)); depth (V, 1, H, W) = sum_i w_i t_i, the expected distance from the
+    camera centre (0 where nothing is hit; divide by opacity for the depth of the surface)."""
+
+    rgb: torch.Tensor
+    opacity: torch.Tensor
+    depth: torch.Tensor
+
+
+# --------------------------------------------------------------------------- building blocks
+def ray_box_intersect(origins, dirs, lo=-1.0, hi=1.0):
+    """Slab-method ray/box intersection.
+
+    Parameters
+    ----------
+    origins, dirs : (R, 3) ray origins and directions.
+    lo, hi : float or (3,) box corners.
+
+    Returns
+    -------
+    near, far : (R,) entry/exit distances (``near`` clamped at 0, for cameras inside the box).
+    hit : (R,) bool, the ray crosses the box in front of its origin.
+    """
+    safe = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
+    t1, t2 = (lo - origins) / safe, (hi - origins) / safe
+    near = torch.minimum(t1, t2).amax(-1).clamp(min=0.0)
+    far = torch.maximum(t1, t2).amin(-1)
+    return near, far, far > near
+
+
+def sample_grid(grid: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """Trilinear sample of one shape's grid at world points.
+
+    grid : (C, K, K, K) indexed [c, x, y, z]; pts : (N, 3) world (x, y, z). Returns (N, C), zero outside.
+    """
+    return _sample_zyx(grid, pts.flip(-1))
+
+
+def _sample_zyx(grid, pts_zyx):
+    # grid_sample reads coords[..., 0] along the last array axis (W = our z) and coords[..., 2] along D (our x),
+    # so points are passed in (z, y, x) order; align_corners=False puts voxel centres at -1 + (i + 0.5) 2 / K.
+    out = F.grid_sample(grid[None], pts_zyx.reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="zeros",
+                        align_corners=False)
+    return out.reshape(grid.shape[0], -1).T
+
+
+def composite(sigma, delta, color=None, t=None):
+    """Alpha compositing along the last axis (the discrete volume-rendering equation).
+
+    sigma : (R, S) densities; delta : (R, 1) or (R, S) bin widths; color : (R, S, 3) or None;
+    t : (R, S) sample distances or None. Returns (weights (R, S), opacity (R,), rgb (R, 3) or None,
+    depth (R,) or None).
+    """
+    sd = sigma * delta
+    alpha = -torch.expm1(-sd)  # 1 - exp(-sigma delta)
+    # exclusive cumulative sum: T_i = exp(-sum_{j<i} sigma_j delta_j), exactly (no cumprod round-off)
+    trans = torch.exp(-torch.cat([torch.zeros_like(sd[:, :1]), sd[:, :-1].cumsum(-1)], dim=-1))
+    w = trans * alpha
+    rgb = None if color is None else (w[..., None] * color).sum(-2)
+    depth = None if t is None else (w * t).sum(-1)
+    return w, w.sum(-1), rgb, depth
+
+
+def _as_batched(density, albedo):
+    """Accept (B,1,K,K,K)+(B,3,K,K,K) or (K,K,K)+(K,K,K,3) (torch or numpy); return the batched pair."""
+    def to_t(a):
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)) if isinstance(a, np.ndarray) else a
+
+    density, albedo = to_t(density), to_t(albedo)
+    if not isinstance(density, torch.Tensor):
+        raise ValueError(f"density must be a torch tensor or numpy array; got {type(density).__name__}")
+    if density.ndim == 3:
+        density = density[None, None]
+        if albedo is not None:
+            if albedo.ndim != 4 or albedo.shape[-1] != 3:
+                raise ValueError(f"with a (K,K,K) density, albedo must be (K,K,K,3); got {tuple(albedo.shape)}")
+            albedo = albedo.permute(3, 0, 1, 2)[None]
+    if density.ndim != 5 or density.shape[1] != 1 or not (density.shape[2] == density.shape[3] == density.shape[4]):
+        raise ValueError(f"density must be (B,1,K,K,K) or (K,K,K); got {tuple(density.shape)}")
+    if albedo is not None and (albedo.ndim != 5 or albedo.shape[1] != 3 or albedo.shape[0] != density.shape[0]
+                               or albedo.shape[2:] != density.shape[2:]):
+        raise ValueError(f"albedo must be (B,3,K,K,K) matching density {tuple(density.shape)}; "
+                         f"got {tuple(albedo.shape)}")
+    if not density.is_floating_point():
+        density = density.float()
+    if albedo is not None:
+        albedo = albedo.to(density.dtype)
+    return density, albedo
+
+
+def _background(background, V, H, W, generator, like):
+    """(V, 3, 1, 1) or (V, 3, H, W) background colour."""
+    if background is None:
+        return torch.ones(V, 3, 1, 1, dtype=like.dtype, device=like.device)
+    if isinstance(background, str):
+        if background != "random":
+            raise ValueError(f"background must be None, a colour, (V,3), (V,3,H,W) or 'random'; got {background!r}")
+        return torch.rand(V, 3, generator=generator).to(like)[..., None, None]
+    bg = torch.as_tensor(background).to(like)
+    if bg.shape == (3,):
+        return bg.reshape(1, 3, 1, 1).expand(V, 3, 1, 1)
+    if bg.shape == (V, 3):
+        return bg[..., None, None]
+    if bg.shape == (V, 3, H, W):
+        return bg
+    raise ValueError(f"background of shape {tuple(bg.shape)} does not fit (3,), ({V},3) or ({V},3,{H},{W})")
+
+
+# --------------------------------------------------------------------------- per-shape marchers
+def _march_dense(grid, o, d, jitter, n_samples, chunk):
+    """Reference path: every sample of every ray. grid (C,K,K,K); o, d (R,3) in (z,y,x) order; jitter (R,).
+
+    Returns opacity (R,), rgb (R,3) or None, depth (R,)."""
+    C = grid.shape[0]
+    near, far, hit = ray_box_intersect(o, d)
+    steps = torch.arange(n_samples, device=o.device).to(o.dtype)
+    ops, rgbs, depths = [], [], []
+    for s in range(0, o.shape[0], chunk):
+        sl = slice(s, s + chunk)
+        n0 = near[sl, None]
+        delta = (far[sl, None] - n0).clamp(min=0.0) / n_samples  # (Rc, 1) bin width; 0 for rays that miss
+        t = n0 + (steps + jitter[sl, None]) * delta  # (Rc, S) sample distances
+        pts = o[sl, None] + t[..., None] * d[sl, None]  # (Rc, S, 3)
+        vals = _sample_zyx(grid, pts.reshape(-1, 3)).reshape(*t.shape, C)
+        _, op, rgb, dep = composite(vals[..., 0], delta, vals[..., 1:] if C > 1 else None, t)
+        ops.append(op), rgbs.append(rgb), depths.append(dep)
+    return torch.cat(ops), (torch.cat(rgbs) if C > 1 else None), torch.cat(depths)
+
+
+def _march_sparse(grid, o, d, jitter, n_samples, occ_dil, chunk):
+    """Empty-space skipping path; same samples and same result as :func:`_march_dense`.
+
+    occ_dil : (K,K,K) bool, occupancy dilated by one voxel (in (z,y,x)-reversed axis order like o, d):
+    a sample whose nearest voxel is not in it has all 8 trilinear neighbours empty, i.e. sigma = 0."""
+    R, C, K = o.shape[0], grid.shape[0], grid.shape[-1]
+    dt = grid.dtype
+    out_op, out_dep = grid.new_zeros(R), grid.new_zeros(R)
+    out_rgb = grid.new_zeros(R, 3) if C > 1 else None
+    nz = occ_dil.nonzero()
+    if nz.shape[0] == 0:
+        return out_op, out_rgb, out_dep
+    near, far, hit = ray_box_intersect(o, d)
+    h = 2.0 / K  # (a) cull rays that miss the box of the dilated occupancy
+    lo, hi = -1.0 + nz.amin(0) * h - 1e-4, -1.0 + (nz.amax(0) + 1) * h + 1e-4
+    near_o, far_o, hit_o = ray_box_intersect(o, d, lo.to(o), hi.to(o))
+    idx = (hit & hit_o).nonzero().squeeze(1)
+    occ_flat = occ_dil.reshape(-1)
+    lin_w = torch.tensor([K * K, K, 1], dtype=o.dtype, device=o.device)
+    for s in range(0, idx.shape[0], chunk):
+        ci = idx[s:s + chunk]
+        n0, jit, oc, dc = near[ci], jitter[ci], o[ci], d[ci]
+        delta = (far[ci] - n0) / n_samples  # (Rc,)
+        # (b) only the sample indices whose t lies in the occupied box (one extra on each side)
+        i_lo = (((near_o[ci] - n0) / delta - jit).floor() - 1).clamp(0, n_samples)
+        i_hi = (((far_o[ci] - n0) / delta - jit).ceil() + 1).clamp(0, n_samples)
+        width = int((i_hi - i_lo).max())
+        j = torch.arange(width, device=o.device, dtype=o.dtype)
+        # voxel coordinates of the candidate samples, u = (p + 1) K / 2, as one affine map of j per ray
+        t0 = n0 + (i_lo + jit) * delta
+        a = (oc + t0[:, None] * dc + 1.0) * (K / 2)
+        b = (delta[:, None] * dc) * (K / 2)
+        u = torch.addcmul(a[:, None, :], j[None, :, None], b[:, None, :])  # (Rc, width, 3)
+        lin = u.floor_().clamp_(0, K - 1) @ lin_w  # nearest-voxel linear index, (Rc, width)
+        keep = occ_flat[lin.long()] & (j[None, :] < (i_hi - i_lo)[:, None])
+        r, jj = keep.nonzero().unbind(1)  # kept samples, ray-major
+        if r.shape[0] == 0:
+            continue
+        # (c) the kept samples, recomputed with exactly the dense path's arithmetic
+        t = n0[r] + ((i_lo[r] + jj.to(dt)) + jit[r]) * delta[r]
+        pts = oc[r] + t[:, None] * dc[r]
+        vals = _sample_zyx(grid, pts)  # (N, C)
+        sd = vals[:, 0] * delta[r]
+        # per-ray exclusive cumulative sum over the kept samples (flat cumsum in float64, minus each ray's start)
+        cs = sd.double().cumsum(0) - sd.double()
+        counts = keep.sum(1)
+        first = counts.cumsum(0) - counts
+        T = torch.exp(-(cs - cs[first[r]]).to(dt))
+        w = T * -torch.expm1(-sd)
+        g = ci[r]
+        out_op = out_op.index_add(0, g, w)
+        out_dep = out_dep.index_add(0, g, w * t)
+        if C > 1:
+            out_rgb = out_rgb.index_add(0, g, w[:, None] * vals[:, 1:])
+    return out_op, out_rgb, out_dep
+
+
+def _render_grids(grid, cameras, H, W, n_samples, stratified, generator, occupancy, skip_empty, chunk):
+    """grid (B,C,K,K,K). Returns opacity (V,1,H,W), rgb (V,3,H,W) or None, depth (V,1,H,W)."""
+    B, C, K = grid.shape[0], grid.shape[1], grid.shape[-1]
+    V = len(cameras)
+    if V == 0 or V % B:
+        raise ValueError(f"{V} cameras cannot be split into {B} equal groups (views must be B * n_views, "
+                         f"group-major: group b renders shape b)")
+    if n_samples < 1 or chunk < 1:
+        raise ValueError(f"n_samples and chunk must be >= 1; got {n_samples}, {chunk}")
+    cameras = cameras.to(grid.device)
+    o, d = get_rays(cameras, H, W)
+    # rays in (z, y, x) order, the order grid_sample reads coordinates in
+    o, d = o.flip(-1).reshape(B, -1, 3).to(grid.dtype), d.flip(-1).reshape(B, -1, 3).to(grid.dtype)
+    if stratified:
+        jitter = torch.rand(V * H * W, generator=generator).to(o).reshape(B, -1)
+    else:
+        jitter = torch.full((B, o.shape[1]), 0.5, dtype=o.dtype, device=o.device)
+    occ_dil = None
+    if skip_empty:
+        occ = grid[:, 0].detach() > 0 if occupancy is None else occupancy
+        occ_dil = (dilate_t(occ[:, None].to(torch.float32), 1)[:, 0] > 0).permute(0, 3, 2, 1)  # (B, z, y, x)
+    res = [_march_dense(grid[b], o[b], d[b], jitter[b], n_samples, chunk) if occ_dil is None else
+           _march_sparse(grid[b], o[b], d[b], jitter[b], n_samples, occ_dil[b].contiguous(), chunk)
+           for b in range(B)]
+    opacity = torch.cat([r[0] for r in res]).reshape(V, 1, H, W)
+    depth = torch.cat([r[2] for r in res]).reshape(V, 1, H, W)
+    rgb = None if C == 1 else torch.cat([r[1] for r in res]).reshape(V, H, W, 3).permute(0, 3, 1, 2)
+    return opacity, rgb, depth
+
+
+def _check_occupancy(occupancy, density):
+    if occupancy is None:
+        return None
+    occ = torch.as_tensor(occupancy, device=density.device)
+    if occ.ndim == 3:
+        occ = occ[None, None]
+    if occ.shape != density.shape:
+        raise ValueError(f"occupancy must have the density's shape {tuple(density.shape)}; got {tuple(occ.shape)}")
+    occ = occ[:, 0] > 0
+    if ((density.detach()[:, 0] != 0) & ~occ).any():
+        raise ValueError("density is non-zero outside `occupancy`; skipping those samples would change the render")
+    return occ
+
+
+# --------------------------------------------------------------------------- public API
+def render(density, albedo, cameras: Cameras, H: int, W: int, n_samples: int = 64, stratified: bool = False,
+           generator: torch.Generator | None = None, background=None, skip_empty: bool = True,
+           chunk: int = 8192, occupancy=None) -> RenderOutput:
+    """Render density/albedo grids from ``cameras``: x_i = R(v_d, v_a; c_i) of paper §3.2.
+
+    Parameters
+    ----------
+    density : (B, 1, K, K, K) >= 0 (network layout) or (K, K, K) (numpy-style layout), torch or numpy.
+    albedo : (B, 3, K, K, K) in [0, 1], or (K, K, K, 3) with a (K, K, K) density.
+    cameras : B * n_views views, group-major: views [b * n_views, (b + 1) * n_views) render shape b.
+    H, W : image size.
+    n_samples : S samples per ray between its entry into and exit from the [-1, 1]^3 box.
+    stratified : one random offset per ray (training); otherwise bin midpoints (evaluation).
+    generator : torch.Generator (CPU) for the jitter and the random background; None = global RNG.
+    background : None (white), a (3,) colour, (V, 3) per view, (V, 3, H, W), or "random"
+        (one uniform colour per view from ``generator``; drawn before the jitter).
+    skip_empty : skip rays/samples in empty space (same picture, faster); False = dense reference path.
+    chunk : rays marched at once (bounds the memory of the forward pass).
+    occupancy : optional (B, 1, K, K, K) or (K, K, K) mask of the voxels that may be non-zero (e.g. the
+        structure mask); default ``density > 0``. Gradients wrt density are exact inside it.
+
+    Returns
+    -------
+    RenderOutput with rgb (V, 3, H, W), opacity (V, 1, H, W), depth (V, 1, H, W).
+    """
+    density, albedo = _as_batched(density, albedo)
+    if albedo is None:
+        raise ValueError("render needs an albedo grid; use render_coarse_opacity for opacity only")
+    if (density.detach() < 0).any():
+        raise ValueError("density must be >= 0 (apply softplus/relu first)")
+    occ = _check_occupancy(occupancy, density)
+    V = len(cameras)
+    bg = _background(background, V, H, W, generator, density)
+    grid = torch.cat([density, albedo], dim=1)  # (B, 4, K, K, K): one trilinear lookup for all channels
+    opacity, rgb, depth = _render_grids(grid, cameras, H, W, n_samples, stratified, generator, occ, skip_empty,
+                                        chunk)
+    return RenderOutput(rgb + (1.0 - opacity) * bg, opacity, depth)
+
+
+def render_coarse_opacity(mask, cameras: Cameras, H: int, W: int, density: float = COARSE_DENSITY,
+                          n_samples: int = 64, stratified: bool = False, generator: torch.Generator | None = None,
+                          skip_empty: bool = True, chunk: int = 8192) -> torch.Tensor:
+    """Rendered mask m_hat_i of the coarse structure (paper Eq. (2)): the mask at a constant density.
+
+    mask : (B, 1, K, K, K) or (K, K, K) in {0, 1}. Returns opacity (V, 1, H, W), near-binary at the
+    official density of 100.
+    """
+    m, _ = _as_batched(mask, None)
+    if ((m != 0) & (m != 1)).any():
+        raise ValueError("mask must be binary (0/1)")
+    opacity, _, _ = _render_grids(m * density, cameras, H, W, n_samples, stratified, generator, None, skip_empty,
+                                  chunk)
+    return opacity

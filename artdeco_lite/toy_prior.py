@@ -1,0 +1,348 @@
+"""The "toy MVDream": a small multi-view, text- and camera-conditioned epsilon-prediction diffusion model.
+
+Real MVDream (Shi et al. 2023; the guidance of paper §3.2) is a 1.3B-parameter latent model that cannot be
+downloaded or run on a laptop CPU. This module is a ~2M-parameter *pixel-space* stand-in, trained on the toy
+world (:mod:`artdeco_lite.toyworld`) by ``scripts/train_toy_prior.py``, that keeps the three ingredients SDS
+relies on:
+
+* **text conditioning** -- learned token embeddings + one transformer layer; a pooled prompt vector is added to
+  the time embedding, and the 8x8 features cross-attend to the tokens. The null prompt ``""`` (all padding)
+  has its own learned embedding, so classifier-free guidance works (prompt dropped ~10% in training);
+* **camera conditioning** -- MVDream's camera input: c2w with unit-normalised translation, flattened to 16
+  numbers (:func:`artdeco_lite.cameras.mvdream_camera_condition`) -> MLP added to the time embedding;
+* **multi-view attention** -- at 8x8 the ``num_views`` views of a group attend to each other jointly
+  (MVDream's "3D self-attention": ``(B*V, C, 8, 8) -> (B, V*64, C)``). ``num_views=1`` gives the
+  single-view prior of the "Ours + SD" ablation (paper Fig. "single-view vs. multi-view").
+
+UNet layout (``channels = (32, 64, 96)``, ~1.5M parameters)::
+
+    3x32x32 -> conv -> Res(32) @32 -> down -> Res(64) @16 -> down -> Res(128)+Attn @8
+            -> mid: Res(128)+Attn+Res(128) @8
+            -> Res(128)+Attn @8 -> up -> Res(64) @16 -> up -> Res(32) @32 -> conv -> eps (3x32x32)
+
+Each residual block is FiLM-modulated (scale/shift) by ``emb = time + prompt + camera``.
+Departures from MVDream: pixel space (no VAE), 32x32 instead of 256x256, our own tiny text encoder
+instead of OpenCLIP, one attention resolution.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Sequence
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .cameras import mvdream_camera_condition
+from .checkpointing import atomic_torch_save
+from .diffusion import NoiseSchedule
+from .guidance import Guidance
+from .text import Tokenizer
+
+__all__ = ["ToyPriorConfig", "ToyMVUNet", "ToyMVDiffusion", "load_toy_prior", "DEFAULT_PRIOR_PATH",
+           "camera_condition", "sample_checksum"]
+
+DEFAULT_PRIOR_PATH = Path(__file__).resolve().parent.parent / "data" / "toy_prior" / "toy_prior.pt"
+FORMAT_VERSION = 1  # bump when the checkpoint layout changes
+
+
+@dataclass
+class ToyPriorConfig:
+    """Architecture of the toy prior (everything needed to rebuild it from a checkpoint)."""
+
+    vocab_size: int = 64  # number of token ids incl. padding id 0 (set from the tokenizer)
+    num_views: int = 4  # views per group attending to each other (MVDream: 4; single-view ablation: 1)
+    image_size: int = 32  # square images, pixel space
+    channels: tuple[int, int, int] = (32, 64, 96)  # widths at 32, 16, 8 pixels (128 at 8x8: ~1.5x slower)
+    emb_dim: int = 128  # time / prompt / camera embedding width
+    text_dim: int = 64  # token embedding width of the text encoder
+    max_tokens: int = 8  # longest prompt (tokens); encode_prompt pads to exactly this length
+    heads: int = 4  # attention heads (self- and cross-attention)
+    groups: int = 8  # GroupNorm groups
+    use_camera: bool = True  # camera conditioning (False = camera-agnostic, like Stable Diffusion)
+    cross_attention: bool = True  # 8x8 features attend to the prompt tokens
+
+    def __post_init__(self):
+        self.channels = tuple(int(c) for c in self.channels)
+        if len(self.channels) != 3 or any(c % self.groups for c in self.channels):
+            raise ValueError(f"channels must be 3 widths divisible by groups={self.groups}; got {self.channels}")
+        if self.image_size % 4:
+            raise ValueError(f"image_size must be divisible by 4; got {self.image_size}")
+        if self.num_views < 1:
+            raise ValueError(f"num_views must be >= 1; got {self.num_views}")
+
+
+def camera_condition(c2w: torch.Tensor) -> torch.Tensor:
+    """(N, 4, 4) camera-to-world -> (N, 16) MVDream camera condition (unit-normalised translation)."""
+    if c2w.dim() != 3 or c2w.shape[1:] != (4, 4):
+        raise ValueError(f"c2w must have shape (N, 4, 4); got {tuple(c2w.shape)}")
+    # The one home of the mechanism is cameras.mvdream_camera_condition, which only reads `.c2w`.
+    return mvdream_camera_condition(SimpleNamespace(c2w=c2w.float()))
+
+
+def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
+    """Sinusoidal embedding of integer timesteps (N,) -> (N, dim) (DDPM / Transformer positional code)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32, device=t.device) / half)
+    args = t.float()[:, None] * freqs[None]
+    return torch.cat([args.cos(), args.sin()], dim=-1)
+
+
+class ResBlock(nn.Module):
+    """GroupNorm-SiLU-conv x2 with FiLM (scale, shift) from the embedding and a residual path."""
+
+    def __init__(self, cin: int, cout: int, emb_dim: int, groups: int):
+        super().__init__()
+        self.norm1, self.conv1 = nn.GroupNorm(groups, cin), nn.Conv2d(cin, cout, 3, padding=1)
+        self.film = nn.Linear(emb_dim, 2 * cout)
+        self.norm2, self.conv2 = nn.GroupNorm(groups, cout), nn.Conv2d(cout, cout, 3, padding=1)
+        nn.init.zeros_(self.conv2.weight)  # each block starts as the identity (stable early training)
+        nn.init.zeros_(self.conv2.bias)
+        self.skip = nn.Conv2d(cin, cout, 1) if cin != cout else nn.Identity()
+
+    def forward(self, x: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:  # x (N, cin, h, w), emb (N, E)
+        h = self.conv1(F.silu(self.norm1(x)))
+        scale, shift = self.film(F.silu(emb))[:, :, None, None].chunk(2, dim=1)
+        h = self.norm2(h) * (1 + scale) + shift
+        return self.skip(x) + self.conv2(F.silu(h))
+
+
+class MultiViewAttention(nn.Module):
+    """MVDream's 3D self-attention over all views of a group, then cross-attention to the prompt tokens.
+
+    Self-attention: ``(B*V, C, h, w) -> (B, V*h*w, C)``, so every pixel of every view attends to every
+    pixel of all V views (V = 1: ordinary per-image self-attention). Positions carry a learned embedding
+    shared by the views; which view is which comes from the camera embedding.
+    """
+
+    def __init__(self, channels: int, num_views: int, tokens: int, text_dim: int, heads: int, groups: int,
+                 cross_attention: bool):
+        super().__init__()
+        self.v, self.heads = num_views, heads
+        self.pos = nn.Parameter(torch.zeros(1, tokens, channels))
+        self.norm = nn.GroupNorm(groups, channels)
+        self.qkv, self.proj = nn.Linear(channels, 3 * channels), nn.Linear(channels, channels)
+        self.cross = cross_attention
+        if cross_attention:
+            self.norm_x = nn.LayerNorm(channels)
+            self.q, self.kv = nn.Linear(channels, channels), nn.Linear(text_dim, 2 * channels)
+            self.proj_x = nn.Linear(channels, channels)
+            nn.init.zeros_(self.proj_x.weight)
+            nn.init.zeros_(self.proj_x.bias)
+        nn.init.zeros_(self.proj.weight)  # residual branches start at zero
+        nn.init.zeros_(self.proj.bias)
+
+    def _split(self, x: torch.Tensor) -> torch.Tensor:  # (B, S, C) -> (B, heads, S, C / heads)
+        return x.unflatten(-1, (self.heads, -1)).transpose(1, 2)
+
+    def forward(self, x: torch.Tensor, ctx: torch.Tensor, ctx_mask: torch.Tensor) -> torch.Tensor:
+        n, c, h, w = x.shape
+        b = n // self.v
+        tok = self.norm(x).flatten(2).transpose(1, 2) + self.pos  # (N, hw, C)
+        q, k, v = self.qkv(tok.reshape(b, self.v * h * w, c)).chunk(3, dim=-1)  # (B, V*hw, C): 3D attention
+        a = F.scaled_dot_product_attention(self._split(q), self._split(k), self._split(v))
+        out = self.proj(a.transpose(1, 2).reshape(b, self.v * h * w, c)).reshape(n, h * w, c)  # (N, hw, C)
+        if self.cross:  # per image: (N, hw, C) queries on the (N, L+1, D) prompt tokens
+            k, v = self.kv(ctx).chunk(2, dim=-1)
+            a = F.scaled_dot_product_attention(self._split(self.q(self.norm_x(tok + out))), self._split(k),
+                                               self._split(v), attn_mask=ctx_mask[:, None, None, :])
+            out = out + self.proj_x(a.transpose(1, 2).reshape(n, h * w, c))
+        return x + out.transpose(1, 2).reshape(n, c, h, w)
+
+
+class TextEncoder(nn.Module):
+    """Token ids (N, L) (0 = padding) -> pooled prompt vector (N, D) and context tokens (N, L+1, D) + mask.
+
+    A learned "register" token is prepended so that the all-padding null prompt still has one key to
+    attend to; the null prompt's pooled vector is its own learned parameter (``null``), used by CFG.
+    """
+
+    def __init__(self, vocab_size: int, dim: int, max_tokens: int, heads: int):
+        super().__init__()
+        self.max_tokens = max_tokens
+        self.embed = nn.Embedding(vocab_size, dim, padding_idx=0)
+        self.pos = nn.Parameter(0.02 * torch.randn(1, max_tokens + 1, dim))
+        self.register = nn.Parameter(0.02 * torch.randn(1, 1, dim))
+        self.null = nn.Parameter(torch.zeros(dim))  # the null prompt's pooled embedding
+        self.layer = nn.TransformerEncoderLayer(dim, heads, 2 * dim, dropout=0.0, batch_first=True, norm_first=True)
+        self.norm = nn.LayerNorm(dim)
+
+    def forward(self, ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        n, length = ids.shape
+        if length > self.max_tokens:
+            raise ValueError(f"prompt has {length} tokens; this prior takes at most {self.max_tokens}")
+        real = ids != 0  # (N, L)
+        x = torch.cat([self.register.expand(n, -1, -1), self.embed(ids)], dim=1) + self.pos[:, : length + 1]
+        keep = torch.cat([torch.ones(n, 1, dtype=torch.bool, device=ids.device), real], dim=1)  # (N, L+1)
+        x = self.norm(self.layer(x, src_key_padding_mask=~keep))
+        pooled = (x[:, 1:] * real[..., None]).sum(1) / real.sum(1, keepdim=True).clamp(min=1)
+        pooled = torch.where(real.any(1, keepdim=True), pooled, self.null.expand(n, -1))
+        return pooled, x, keep
+
+
+class ToyMVUNet(nn.Module):
+    """The denoiser ``eps_theta(x_t, t, prompt, camera)`` on N = B * num_views images, group-major."""
+
+    def __init__(self, cfg: ToyPriorConfig):
+        super().__init__()
+        self.cfg = cfg
+        c0, c1, c2 = cfg.channels
+        e, g = cfg.emb_dim, cfg.groups
+        self.time_mlp = nn.Sequential(nn.Linear(e, e), nn.SiLU(), nn.Linear(e, e))
+        self.text = TextEncoder(cfg.vocab_size, cfg.text_dim, cfg.max_tokens, cfg.heads)
+        self.text_proj = nn.Sequential(nn.Linear(cfg.text_dim, e), nn.SiLU(), nn.Linear(e, e))
+        self.cam_mlp = nn.Sequential(nn.Linear(16, e), nn.SiLU(), nn.Linear(e, e)) if cfg.use_camera else None
+        tokens = (cfg.image_size // 4) ** 2
+        attn = lambda: MultiViewAttention(c2, cfg.num_views, tokens, cfg.text_dim, cfg.heads, g, cfg.cross_attention)
+        self.stem = nn.Conv2d(3, c0, 3, padding=1)
+        self.enc0, self.down0 = ResBlock(c0, c0, e, g), nn.Conv2d(c0, c0, 3, stride=2, padding=1)
+        self.enc1, self.down1 = ResBlock(c0, c1, e, g), nn.Conv2d(c1, c1, 3, stride=2, padding=1)
+        self.enc2, self.attn_enc = ResBlock(c1, c2, e, g), attn()
+        self.mid1, self.attn_mid, self.mid2 = ResBlock(c2, c2, e, g), attn(), ResBlock(c2, c2, e, g)
+        self.dec2, self.attn_dec = ResBlock(2 * c2, c2, e, g), attn()
+        self.dec1 = ResBlock(c2 + c1, c1, e, g)
+        self.dec0 = ResBlock(c1 + c0, c0, e, g)
+        self.out = nn.Sequential(nn.GroupNorm(g, c0), nn.SiLU(), nn.Conv2d(c0, 3, 3, padding=1))
+        nn.init.zeros_(self.out[-1].weight)
+        nn.init.zeros_(self.out[-1].bias)
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor, ids: torch.Tensor,
+                cam: torch.Tensor | None = None) -> torch.Tensor:
+        """x (N, 3, S, S); t (N,) long; ids (N, L) token ids; cam (N, 16) or None -> eps (N, 3, S, S)."""
+        cfg = self.cfg
+        n = x.shape[0]
+        if x.dim() != 4 or x.shape[1:] != (3, cfg.image_size, cfg.image_size):
+            raise ValueError(f"x must be (N, 3, {cfg.image_size}, {cfg.image_size}); got {tuple(x.shape)}")
+        if n % cfg.num_views:
+            raise ValueError(f"N = {n} images is not a whole number of {cfg.num_views}-view groups")
+        if t.shape != (n,) or ids.dim() != 2 or ids.shape[0] != n:
+            raise ValueError(f"need t (N,) and token ids (N, L) with N = {n}; got {tuple(t.shape)}, {tuple(ids.shape)}")
+        x = x.contiguous(memory_format=torch.channels_last)  # ~1.3x faster oneDNN convolutions on CPU
+        pooled, ctx, keep = self.text(ids)
+        emb = self.time_mlp(timestep_embedding(t, cfg.emb_dim)) + self.text_proj(pooled)
+        if self.cam_mlp is not None:
+            if cam is None:
+                raise ValueError("this toy prior is camera-conditioned: pass c2w (N, 4, 4)")
+            emb = emb + self.cam_mlp(cam)
+        h0 = self.enc0(self.stem(x), emb)  # (N, c0, 32, 32)
+        h1 = self.enc1(self.down0(h0), emb)  # (N, c1, 16, 16)
+        h2 = self.attn_enc(self.enc2(self.down1(h1), emb), ctx, keep)  # (N, c2, 8, 8)
+        h = self.mid2(self.attn_mid(self.mid1(h2, emb), ctx, keep), emb)
+        h = self.attn_dec(self.dec2(torch.cat([h, h2], 1), emb), ctx, keep)
+        h = self.dec1(torch.cat([F.interpolate(h, scale_factor=2.0, mode="nearest"), h1], 1), emb)
+        h = self.dec0(torch.cat([F.interpolate(h, scale_factor=2.0, mode="nearest"), h0], 1), emb)
+        return self.out(h).contiguous()
+
+
+class ToyMVDiffusion(Guidance):
+    """The toy prior behind the :class:`~artdeco_lite.guidance.Guidance` interface SDS uses.
+
+    ``encode_prompt`` -> token ids (B, max_tokens); ``predict_noise(x_t, t, cond, c2w)`` on N = B * num_views
+    images (group-major) with per-image ids (N, max_tokens) and cameras (N, 4, 4) (ignored by a camera-agnostic
+    prior). ``predict_noise_cfg`` is the base-class CFG. Images live in [-1, 1] at 32x32 (pixel space).
+    """
+
+    def __init__(self, config: ToyPriorConfig | None = None, schedule: NoiseSchedule | None = None) -> None:
+        super().__init__(schedule)
+        self.tokenizer = Tokenizer()
+        if config is None:
+            config = ToyPriorConfig(vocab_size=self.tokenizer.vocab_size)
+        if config.vocab_size != self.tokenizer.vocab_size:
+            raise ValueError(f"config.vocab_size = {config.vocab_size} but the toy tokenizer has "
+                             f"{self.tokenizer.vocab_size} ids; build the config with vocab_size=Tokenizer().vocab_size")
+        self.config = config
+        self.num_views, self.image_size = config.num_views, config.image_size
+        self.net = ToyMVUNet(config).to(memory_format=torch.channels_last)
+
+    def encode_prompt(self, prompts: Sequence[str]) -> torch.Tensor:
+        """B prompts -> LongTensor (B, max_tokens) of token ids, 0-padded; ``""`` = null prompt (all zeros).
+        Unknown words raise ValueError listing the vocabulary."""
+        return self.tokenizer.encode(list(prompts) if not isinstance(prompts, str) else prompts,
+                                     max_len=self.config.max_tokens).to(self.net.stem.weight.device)
+
+    def predict_noise(self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor,
+                      c2w: torch.Tensor | None = None) -> torch.Tensor:
+        """Epsilon prediction. x_t (N, 3, 32, 32); t (N,) or scalar long; cond (N, L) ids; c2w (N, 4, 4)."""
+        n = x_t.shape[0]
+        t = torch.as_tensor(t, dtype=torch.long, device=x_t.device)
+        t = t.expand(n) if t.dim() == 0 else t
+        if (t < 0).any() or (t >= self.schedule.num_steps).any():
+            raise ValueError(f"timesteps must lie in [0, {self.schedule.num_steps - 1}]")
+        cam = None
+        if self.config.use_camera:
+            if c2w is None:
+                raise ValueError("this toy prior is camera-conditioned: pass c2w (N, 4, 4)")
+            if c2w.shape[0] != n:
+                raise ValueError(f"c2w has {c2w.shape[0]} cameras for {n} images")
+            cam = camera_condition(c2w).to(x_t)
+        return self.net(x_t, t, cond.long(), cam)
+
+    # -- persistence ------------------------------------------------------------------------
+    def checkpoint_payload(self, state_dict: dict | None = None, half: bool = False, **meta) -> dict:
+        """The dict :meth:`save` writes: tensors and plain containers only (loads with weights_only=True)."""
+        sd = state_dict if state_dict is not None else self.net.state_dict()
+        sd = {k: (v.half() if half and v.is_floating_point() else v).contiguous() for k, v in sd.items()}
+        sched = self.schedule
+        return {"format": FORMAT_VERSION, "kind": "ToyMVDiffusion", "config": dataclasses.asdict(self.config),
+                "schedule": {"num_steps": sched.num_steps, "beta_start": sched.beta_start, "beta_end": sched.beta_end},
+                "vocab": dict(self.tokenizer.word_to_id), "state_dict": sd, "meta": dict(meta)}
+
+    def save(self, path, half: bool = False, **meta) -> Path:
+        """Write config + weights + vocabulary (+ ``meta``, plain values) atomically. ``half`` stores the
+        floating-point weights as float16 (half the file size; :meth:`load` casts back to float32)."""
+        return atomic_torch_save(self.checkpoint_payload(half=half, **meta), path)
+
+    @classmethod
+    def load(cls, path, map_location="cpu") -> "ToyMVDiffusion":
+        """Rebuild a prior written by :meth:`save` (``torch.load(weights_only=True)``: no pickled code runs)."""
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+        if not isinstance(payload, dict) or payload.get("kind") != "ToyMVDiffusion":
+            raise ValueError(f"{path} is not a ToyMVDiffusion file (written by ToyMVDiffusion.save)")
+        if payload.get("format") != FORMAT_VERSION:
+            raise ValueError(f"{path} has format {payload.get('format')}; this code reads format {FORMAT_VERSION}")
+        if payload["vocab"] != Tokenizer().word_to_id:
+            raise ValueError(f"{path} was trained with a different toy vocabulary than artdeco_lite.text has now; "
+                             "retrain it with scripts/train_toy_prior.py")
+        model = cls(ToyPriorConfig(**payload["config"]), NoiseSchedule(**payload["schedule"]))
+        model.net.load_state_dict({k: v.float() if v.is_floating_point() else v
+                                   for k, v in payload["state_dict"].items()})
+        model.meta = payload["meta"]
+        return model
+
+
+def load_toy_prior(path=None) -> ToyMVDiffusion:
+    """The shipped toy prior (``data/toy_prior/toy_prior.pt`` by default), in eval mode, frozen."""
+    path = Path(path) if path is not None else DEFAULT_PRIOR_PATH
+    if not path.is_file():
+        raise FileNotFoundError(f"no toy prior at {path}; train one with `python scripts/train_toy_prior.py` "
+                                "(see data/README.md for the exact command)")
+    model = ToyMVDiffusion.load(path).eval()
+    model.requires_grad_(False)
+    return model
+
+
+def sample_checksum(model: Guidance, n_steps: int = 10, seed: int = 0) -> dict:
+    """A reproducibility fingerprint of a prior: statistics of a fixed DDIM sample (CFG 5, one thread).
+
+    Two prompts x ``num_views`` canonical views; returns plain numbers (``mean``, ``abs_dev``, ``view_means``)
+    that ``scripts/train_toy_prior.py`` stores next to the shipped weights and the tests compare against.
+    """
+    from .cameras import canonical_views
+    from .sampling import ddim_sample
+
+    prompts = ["a brick chair", "a striped cake"]
+    cams = canonical_views().c2w[: model.num_views].repeat(len(prompts), 1, 1)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # CPU reductions depend on the thread split
+    try:
+        img = ddim_sample(model, prompts, cams, n_steps=n_steps, guidance_scale=5.0,
+                          generator=torch.Generator().manual_seed(seed))
+    finally:
+        torch.set_num_threads(threads)
+    return {"prompts": prompts, "n_steps": n_steps, "seed": seed, "mean": float(img.mean()),
+            "abs_dev": float((img - img.mean()).abs().mean()),
+            "view_means": [round(float(m), 6) for m in img.mean(dim=(1, 2, 3))]}

@@ -1,0 +1,55 @@
+"""Render the toy world (train + held-out splits) that the toy prior and the judge are trained on.
+
+    python scripts/make_toy_world.py --seed 0 --out outputs/toyworld --groups-per-prompt 40
+
+Writes ``{out}/train.npz`` (coarse train split) and ``{out}/heldout.npz`` (coarse *test* split, seed + 1,
+``--heldout-groups-per-prompt`` groups) plus ``{out}/meta.json`` (config, sizes, generation time).
+Load with :func:`artdeco_lite.toyworld.load_toy_world`. Not shipped (tens of MB); deterministic given the seed
+(and the same torch/numpy build).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+from artdeco_lite.toyworld import DEFAULT_DIR, ToyWorldConfig, make_toy_world, save_toy_world
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seed", type=int, default=0, help="master seed (held-out split uses seed + 1)")
+    ap.add_argument("--out", default=DEFAULT_DIR, help="output directory")
+    ap.add_argument("--groups-per-prompt", type=int, default=ToyWorldConfig.groups_per_prompt,
+                    help="4-view groups per prompt in the train split (48 prompts)")
+    ap.add_argument("--heldout-groups-per-prompt", type=int, default=4, help="groups per prompt, held-out split")
+    ap.add_argument("--size", type=int, default=ToyWorldConfig.size, help="stored image side")
+    ap.add_argument("--render-res", type=int, default=ToyWorldConfig.render_res, help="render side before downsampling")
+    ap.add_argument("--splits", default="train,heldout", help="comma-separated subset of train,heldout")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta_path = out / "meta.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    for split in args.splits.split(","):
+        if split not in ("train", "heldout"):
+            raise SystemExit(f"unknown split {split!r}; use train and/or heldout")
+        cfg = ToyWorldConfig(groups_per_prompt=args.groups_per_prompt if split == "train" else args.heldout_groups_per_prompt,
+                             size=args.size, render_res=args.render_res,
+                             split="train" if split == "train" else "test",
+                             seed=args.seed if split == "train" else args.seed + 1)
+        t0 = time.time()
+        world = make_toy_world(cfg, progress=True)
+        path = save_toy_world(world, out / f"{split}.npz")
+        dt = time.time() - t0
+        meta[split] = dict(config=dataclasses.asdict(cfg), groups=len(world), seconds=round(dt, 1),
+                           megabytes=round(path.stat().st_size / 2**20, 2))
+        print(f"{split}: {len(world)} groups ({world.meta['rendered_groups']} rendered) in {dt:.0f} s -> {path} "
+              f"({meta[split]['megabytes']} MB)")
+    meta_path.write_text(json.dumps(meta, indent=2))
+
+
+if __name__ == "__main__":
+    main()

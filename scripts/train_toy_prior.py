@@ -1,0 +1,229 @@
+"""Train the toy multi-view prior (artdeco_lite.toy_prior) on the toy world; ship its EMA weights.
+
+    python scripts/make_toy_world.py --seed 0 --out outputs/toyworld          # once (done here if missing)
+    python scripts/train_toy_prior.py --seed 0 --steps 6000 --max-minutes 60   # -> data/toy_prior/toy_prior.pt
+    python scripts/train_toy_prior.py --seed 0 --steps 6000 --num-views 1      # single-view ablation prior
+
+Objective (DDPM, Ho et al. 2020; MVDream §3): ``|| eps - eps_theta(alpha_t x0 + sigma_t eps, t, y, c) ||^2``
+with one t per 4-view group (the views are denoised jointly), the prompt replaced by the null prompt with
+probability ``--p-uncond`` (classifier-free guidance), AdamW, linear warm-up then cosine decay, gradient
+clipping and an EMA of the weights (the EMA is what ships). No flips or other augmentation: the cameras are
+part of the condition, and a mirrored image would no longer match its camera.
+
+A checkpoint (model, EMA, optimiser, step, RNG states) is written atomically every ``--ckpt-every`` steps and
+when ``--max-minutes`` runs out; ``--resume`` continues from it exactly (same thread count). At the end the
+EMA weights are exported (float16, ~3 MB) with the command, seed and loss history in their metadata, a
+sample-checksum file next to them (used by tests/test_toy_prior.py) and a sample grid PNG.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from artdeco_lite.checkpointing import atomic_torch_save, capture_rng_state, load_checkpoint, restore_rng_state
+from artdeco_lite.text import Tokenizer
+from artdeco_lite.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, ToyPriorConfig, sample_checksum
+from artdeco_lite.toyworld import load_toy_world
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", default="outputs/toyworld/train.npz", help="toy-world .npz (generated if missing)")
+    ap.add_argument("--out", default=None, help="exported prior (default data/toy_prior/toy_prior.pt, "
+                                                "toy_prior_1view.pt for --num-views 1)")
+    ap.add_argument("--ckpt", default=None, help="training checkpoint (default outputs/toy_prior/<out name>.ckpt)")
+    ap.add_argument("--resume", action="store_true", help="continue from --ckpt")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps", type=int, default=6000, help="optimiser steps")
+    ap.add_argument("--batch-groups", type=int, default=8, help="groups per step (x num_views images)")
+    ap.add_argument("--lr", type=float, default=5e-4, help="peak learning rate")
+    ap.add_argument("--lr-schedule", choices=("cosine", "constant"), default="cosine")
+    ap.add_argument("--warmup", type=int, default=200, help="linear warm-up steps")
+    ap.add_argument("--weight-decay", type=float, default=0.01)
+    ap.add_argument("--ema", type=float, default=0.999, help="EMA decay (with the 1+n / 10+n warm-up)")
+    ap.add_argument("--p-uncond", type=float, default=0.1, help="probability of the null prompt (CFG)")
+    ap.add_argument("--num-views", type=int, default=4, help="4 = multi-view prior, 1 = single-view ablation")
+    ap.add_argument("--camera", choices=("auto", "on", "off"), default="auto",
+                    help="camera conditioning; auto = on for multi-view, off for single-view (like SD)")
+    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    ap.add_argument("--max-minutes", type=float, default=60.0, help="wall-clock budget; checkpoint and stop")
+    ap.add_argument("--ckpt-every", type=int, default=200, help="checkpoint period (steps)")
+    ap.add_argument("--no-progress", action="store_true", help="no tqdm bar (print every 100 steps)")
+    return ap.parse_args(argv)
+
+
+def load_data(path: Path, num_views: int):
+    """-> x0 (G, V, 3, S, S) in [-1, 1], c2w (G, V, 4, 4), token ids (G, L) (V = 1: views become groups)."""
+    if not path.exists():
+        out = path.parent
+        print(f"[train_toy_prior] no toy world at {path}; generating it into {out} (scripts/make_toy_world.py)")
+        subprocess.run([sys.executable, str(ROOT / "scripts" / "make_toy_world.py"), "--seed", "0", "--out", str(out),
+                        "--splits", "train"], check=True)
+    world = load_toy_world(path)
+    x0 = world.images_float() * 2 - 1  # (G, 4, 3, S, S)
+    c2w = torch.from_numpy(world.c2w).float()  # (G, 4, 4, 4)
+    ids = Tokenizer().encode(list(world.prompts), max_len=ToyPriorConfig.max_tokens)  # (G, L)
+    if num_views == 1:
+        v = x0.shape[1]
+        x0, c2w, ids = x0.flatten(0, 1)[:, None], c2w.flatten(0, 1)[:, None], ids.repeat_interleave(v, 0)
+    elif x0.shape[1] != num_views:
+        raise SystemExit(f"the toy world has {x0.shape[1]} views per group; --num-views must be that or 1")
+    return x0, c2w, ids
+
+
+def lr_at(step: int, args) -> float:
+    """Linear warm-up to --lr, then constant or cosine down to 10% of it at --steps."""
+    if step < args.warmup:
+        return args.lr * (step + 1) / args.warmup
+    if args.lr_schedule == "constant":
+        return args.lr
+    p = min(1.0, (step - args.warmup) / max(1, args.steps - args.warmup))
+    return args.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * p)))
+
+
+def train_step(model, ema, opt, batch, gen, p_uncond: float, ema_decay: float) -> float:
+    """One DDPM step on a batch of groups: x0 (b, V, 3, S, S), c2w (b, V, 4, 4), ids (b, L). Returns the loss."""
+    x0, c2w, ids = batch
+    b, v = x0.shape[:2]
+    t = torch.randint(0, model.schedule.num_steps, (b,), generator=gen).repeat_interleave(v)  # one t per group
+    drop = torch.rand(b, generator=gen) < p_uncond
+    ids = torch.where(drop[:, None], torch.zeros_like(ids), ids).repeat_interleave(v, 0)  # (N, L)
+    x0, c2w = x0.flatten(0, 1), c2w.flatten(0, 1)  # group-major (N, ...)
+    eps = torch.randn(x0.shape, generator=gen)
+    pred = model.predict_noise(model.schedule.add_noise(x0, eps, t), t, ids, c2w)
+    loss = (pred - eps).pow(2).mean()
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+    opt.step()
+    with torch.no_grad():
+        for (name, p) in model.net.named_parameters():
+            ema[name].lerp_(p.detach(), 1.0 - ema_decay)
+    return float(loss)
+
+
+def main(argv=None) -> None:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    use_camera = args.num_views > 1 if args.camera == "auto" else args.camera == "on"
+    default_out = DEFAULT_PRIOR_PATH if args.num_views > 1 else DEFAULT_PRIOR_PATH.with_name("toy_prior_1view.pt")
+    out = Path(args.out) if args.out else default_out
+    ckpt = Path(args.ckpt) if args.ckpt else ROOT / "outputs" / "toy_prior" / (out.stem + ".ckpt")
+    command = "python scripts/train_toy_prior.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    print(f"[train_toy_prior] command: {command}\n[train_toy_prior] seed: {args.seed}  threads: {args.threads}")
+
+    torch.manual_seed(args.seed)
+    gen = torch.Generator().manual_seed(args.seed)
+    x0, c2w, ids = load_data(Path(args.data), args.num_views)
+    model = ToyMVDiffusion(ToyPriorConfig(vocab_size=Tokenizer().vocab_size, num_views=args.num_views,
+                                          use_camera=use_camera))
+    model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, betas=(0.9, 0.99), weight_decay=args.weight_decay)
+    ema = {k: p.detach().clone() for k, p in model.net.named_parameters()}
+    step, history = 0, []
+    if args.resume:
+        state = load_checkpoint(ckpt, required=("model", "ema", "optimizer", "step", "rng", "history", "config"))
+        model.net.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        ema = state["ema"]
+        step, history = state["step"], state["history"]
+        restore_rng_state(state["rng"], gen)
+        print(f"[train_toy_prior] resumed {ckpt} at step {step}")
+    n_params = sum(p.numel() for p in model.parameters())
+    print(f"[train_toy_prior] {len(x0)} groups x {x0.shape[1]} views, {n_params / 1e6:.2f}M parameters, "
+          f"{args.steps} steps x {args.batch_groups} groups")
+
+    def save_ckpt():
+        atomic_torch_save({"model": model.net.state_dict(), "ema": ema, "optimizer": opt.state_dict(), "step": step,
+                           "rng": capture_rng_state(gen), "history": history, "config": vars(args)}, ckpt)
+
+    t_start, smooth = time.time(), None
+    bar = None
+    if not args.no_progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=args.steps, initial=step, desc="toy prior", dynamic_ncols=True)
+    stopped_early = False
+    while step < args.steps:
+        if (time.time() - t_start) / 60 > args.max_minutes:
+            stopped_early = True
+            break
+        for group in opt.param_groups:
+            group["lr"] = lr_at(step, args)
+        idx = torch.randint(0, len(x0), (args.batch_groups,), generator=gen)
+        loss = train_step(model, ema, opt, (x0[idx], c2w[idx], ids[idx]), gen, args.p_uncond,
+                          ema_decay=min(args.ema, (1 + step) / (10 + step)))
+        smooth = loss if smooth is None else 0.98 * smooth + 0.02 * loss
+        step += 1
+        if step % 50 == 0:
+            history.append([step, round(smooth, 5)])
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{smooth:.4f}", lr=f"{group['lr']:.1e}")
+        elif step % 100 == 0:
+            print(f"step {step}/{args.steps} loss {smooth:.4f} ({(time.time() - t_start) / max(1, step):.2f} s/step)")
+        if step % args.ckpt_every == 0:
+            save_ckpt()
+    if bar is not None:
+        bar.close()
+    save_ckpt()
+    minutes = (time.time() - t_start) / 60
+    if stopped_early:
+        print(f"[train_toy_prior] --max-minutes {args.max_minutes} reached at step {step}/{args.steps}; "
+              f"exporting the current EMA anyway (continue with --resume)")
+
+    final = ToyMVDiffusion(model.config)
+    final.net.load_state_dict({**model.net.state_dict(), **ema})
+    meta = dict(command=command, seed=args.seed, steps=step, target_steps=args.steps, batch_groups=args.batch_groups,
+                minutes_this_run=round(minutes, 1), final_loss=history[-1][1] if history else None,
+                loss_history=history, data=str(args.data), threads=args.threads)
+    final.save(out, half=True, **meta)
+    final = ToyMVDiffusion.load(out).eval()  # what ships (float16-rounded weights)
+    checksum = sample_checksum(final)
+    out.with_name(out.stem + "_checksum.json").write_text(json.dumps(checksum, indent=2))
+    print(f"[train_toy_prior] wrote {out} ({out.stat().st_size / 2**20:.2f} MB), step {step}, "
+          f"loss {meta['final_loss']}, {minutes:.1f} min; checksum {checksum['mean']:.6f}")
+    try:
+        write_sample_grid(final, ckpt.with_suffix(".samples.png"), gen_seed=args.seed)
+    except Exception as exc:  # the figure is a convenience; never lose the weights over it
+        print(f"[train_toy_prior] sample grid skipped: {exc}")
+
+
+def write_sample_grid(model, path: Path, gen_seed: int = 0, guidance_scale: float = 5.0) -> None:
+    """DDIM samples: one 4-view group for each style (category chair) -> PNG."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from artdeco_lite.cameras import canonical_views
+    from artdeco_lite.sampling import ddim_sample
+    from artdeco_lite.styles import STYLES
+
+    prompts = [f"a {s} chair" for s in STYLES]
+    v = model.num_views
+    cams = canonical_views(distance=2.0).c2w[:v].repeat(len(prompts), 1, 1)
+    imgs = ddim_sample(model, prompts, cams, guidance_scale=guidance_scale,
+                       generator=torch.Generator().manual_seed(gen_seed))
+    fig, axes = plt.subplots(len(prompts), v, figsize=(1.3 * v, 1.3 * len(prompts)), squeeze=False)
+    for i, ax in enumerate(axes.flat):
+        ax.imshow(imgs[i].permute(1, 2, 0).numpy())
+        ax.set_xticks([]), ax.set_yticks([])
+        if i % v == 0:
+            ax.set_ylabel(prompts[i // v].replace("a ", "", 1), fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    print(f"[train_toy_prior] samples -> {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,193 @@
+"""End-to-end browser test: the interactive-modeling notebook in a real JupyterLab, driven by headless Chromium.
+
+What it does (about a minute): start JupyterLab on 127.0.0.1 (free port, random token, temp runtime/config
+dirs) on a temporary copy of ``notebooks/08_interactive_modeling.ipynb`` (so the committed notebook and its
+stored outputs are never touched by JupyterLab's autosave), open it in the system Chromium through
+Playwright's Python API (``executable_path=/usr/bin/chromium``; never a Playwright browser download), run
+all cells from the menu, click the editor's "Add box" button, and check that the detailization counter /
+timing label and the detailed image changed and that no error output appeared. A screenshot is saved to
+``outputs/browser_test.png``. The server is always terminated.
+
+Skipped (with the reason) only when /usr/bin/chromium is absent: ``bash scripts/install_chromium.sh``
+installs it when run as root.
+"""
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOK = ROOT / "notebooks" / "08_interactive_modeling.ipynb"
+CHROMIUM = Path("/usr/bin/chromium")
+SCREENSHOT = ROOT / "outputs" / "browser_test.png"
+LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+               "--disable-component-update", "--disable-sync"]
+RUN_ALL_TIMEOUT_S = 150  # all cells of notebook 08 (<= 90 s on a 2-core CPU) plus kernel start-up
+EDIT_TIMEOUT_S = 60  # one edit: one detailization + two views
+
+pytestmark = pytest.mark.skipif(not CHROMIUM.exists(),
+                                reason="Chromium not found at /usr/bin/chromium; run `bash scripts/install_chromium.sh` "
+                                       "as root (apt-get install chromium) to enable the browser test")
+
+
+_SETTINGS = {"@jupyterlab/apputils-extension/notification": {"fetchNews": "false", "checkForUpdates": False},
+             "@jupyterlab/notebook-extension/tracker": {"autoStartDefaultKernel": True}}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_for_server(url: str, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if proc.poll() is not None:
+            raise RuntimeError(f"JupyterLab exited early with code {proc.returncode}")
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            pass
+        time.sleep(0.5)
+    raise TimeoutError(f"JupyterLab did not answer {url} within {timeout:.0f} s")
+
+
+@pytest.fixture
+def jupyterlab(tmp_path):
+    """A JupyterLab server on a temp copy of notebook 08 -> (base_url, token, notebook_name, log_path)."""
+    jupyter = Path(sys.executable).with_name("jupyter")
+    if not jupyter.exists():
+        pytest.fail(f"jupyter not found next to the test's python ({jupyter}); install the dev extras")
+    assert NOTEBOOK.exists(), f"{NOTEBOOK} is missing"
+    work = tmp_path / "lab"
+    work.mkdir()
+    shutil.copy(NOTEBOOK, work / NOTEBOOK.name)
+    port, token = _free_port(), secrets.token_hex(16)
+    env = {**os.environ, "JUPYTER_RUNTIME_DIR": str(tmp_path / "runtime"), "JUPYTER_CONFIG_DIR": str(tmp_path / "cfg"),
+           "JUPYTER_DATA_DIR": str(tmp_path / "data"), "VTK_DEFAULT_OPENGL_WINDOW": "vtkEGLRenderWindow",
+           "PYVISTA_OFF_SCREEN": "true", "ARTDECO_PYVISTA_BACKEND": "static"}
+    log = tmp_path / "jupyterlab.log"
+    for plugin, values in _SETTINGS.items():  # user settings: no news toast, start the notebook's kernel unasked
+        f = tmp_path / "settings" / f"{plugin}.jupyterlab-settings"
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_text(json.dumps(values))
+    cmd = [str(jupyter), "lab", "--no-browser", "--ip=127.0.0.1", f"--port={port}", "--port-retries=0",
+           f"--IdentityProvider.token={token}", f"--ServerApp.root_dir={work}",
+           "--LabApp.news_url=None", "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate",
+           "--LabApp.extension_manager=readonly", "--ServerApp.terminals_enabled=False",
+           f"--LabApp.workspaces_dir={tmp_path / 'workspaces'}", f"--LabApp.user_settings_dir={tmp_path / 'settings'}"]
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        cmd.append("--allow-root")  # containers / CI often run as root; JupyterLab refuses without it
+    with open(log, "wb") as f:
+        proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        try:
+            _wait_for_server(f"{base}/api/status?token={token}", proc)
+        except (RuntimeError, TimeoutError) as e:
+            pytest.fail(f"{e}; server log tail:\n{log.read_text(errors='replace')[-2000:]}")
+        yield base, token, NOTEBOOK.name, log
+    finally:
+        _stop(proc)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """Terminate the server and its kernels (its own process group, started above)."""
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=15)
+        except (subprocess.TimeoutExpired, ProcessLookupError):
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait(timeout=5)
+    try:  # kernels the server started share its process group; make sure none outlives it
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+# JS helpers evaluated in the page
+_CELLS_DONE = """() => {
+  const prompts = [...document.querySelectorAll('.jp-CodeCell .jp-InputArea-prompt')].map(p => p.textContent.trim());
+  return prompts.length > 0 && prompts.every(p => /^\\[\\d+\\]:$/.test(p));
+}"""
+_ERRORS = """() => [...document.querySelectorAll(
+    '.jp-OutputArea-output[data-mime-type="application/vnd.jupyter.stderr"], .jp-RenderedText[data-mime-type="application/vnd.jupyter.stderr"]')]
+  .map(e => e.textContent.slice(0, 500))"""
+_EDITOR_STATE = """() => {
+  const labels = [...document.querySelectorAll('.widget-label')].map(e => e.textContent)
+    .filter(t => t.startsWith('detailization #'));
+  const imgs = [...document.querySelectorAll('.jupyter-widgets.widget-image, img.widget-image')].map(e => e.src);
+  return {label: labels.length ? labels[labels.length - 1] : null, images: imgs};
+}"""
+
+
+def _accept_kernel_dialog(page, wait_ms: int = 5000) -> None:
+    """Older layouts / settings may still ask "Select Kernel": accept the notebook's own kernel."""
+    try:
+        page.wait_for_selector(".jp-Dialog", timeout=wait_ms)
+    except Exception:  # playwright TimeoutError: no dialog, the kernel starts by itself
+        return
+    page.locator(".jp-Dialog .jp-mod-accept").first.click()
+
+
+def test_interactive_notebook_in_chromium(jupyterlab):
+    playwright_sync = pytest.importorskip("playwright.sync_api", reason="python package playwright not installed")
+    base, token, name, log = jupyterlab
+    t0 = time.monotonic()
+    SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+    with playwright_sync.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=LAUNCH_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            try:
+                page.goto(f"{base}/lab/tree/{name}?token={token}", wait_until="domcontentloaded", timeout=60_000)
+                page.wait_for_selector(".jp-Notebook .jp-Cell", timeout=60_000)
+                _accept_kernel_dialog(page)
+                page.wait_for_function("() => /\\| Idle/.test(document.getElementById('jp-main-statusbar')?.textContent || '')", timeout=60_000, polling=500)
+                page.get_by_role("menuitem", name="Run", exact=True).click()
+                page.get_by_role("menuitem", name="Run All Cells", exact=True).click()
+                page.wait_for_function(_CELLS_DONE, timeout=RUN_ALL_TIMEOUT_S * 1000, polling=1000)
+                page.wait_for_function("() => [...document.querySelectorAll('.widget-label')]"
+                                       ".some(e => e.textContent.startsWith('detailization #'))", timeout=30_000)
+                before = page.evaluate(_EDITOR_STATE)
+                t_run = time.monotonic() - t0
+                add = page.get_by_role("button", name="Add box")
+                add.scroll_into_view_if_needed()
+                add.click()
+                page.wait_for_function(f"() => ({_EDITOR_STATE})().label !== {json.dumps(before['label'])}",
+                                       timeout=EDIT_TIMEOUT_S * 1000, polling=250)
+                page.wait_for_timeout(500)  # let the images arrive after the label
+                after = page.evaluate(_EDITOR_STATE)
+                errors = page.evaluate(_ERRORS)
+                body = page.inner_text("body")
+            finally:
+                page.screenshot(path=str(SCREENSHOT), full_page=False)
+        finally:
+            browser.close()
+    print(f"\nbrowser test: run-all {t_run:.1f} s, total {time.monotonic() - t0:.1f} s; "
+          f"label before {before['label']!r}, after {after['label']!r}")
+    n_before = int(before["label"].split("#")[1].split(":")[0])
+    n_after = int(after["label"].split("#")[1].split(":")[0])
+    assert n_after == n_before + 1, f"one click should give one detailization: {before['label']} -> {after['label']}"
+    assert before["images"] and after["images"], "the editor's images were not found in the page"
+    assert after["images"] != before["images"], "the editor's images did not change after the edit"
+    assert not errors, f"error output in the notebook: {errors}"
+    assert "Error displaying widget" not in body and "ValueError" not in body, "a widget or editor error is shown"

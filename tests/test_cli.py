@@ -1,0 +1,118 @@
+"""CLI: every bad input -> exactly one ``error:`` line on stderr, exit code 2, no output file.
+
+Runs ``main(argv)`` in-process (fast); one subprocess checks the ``python -m artdeco_lite`` entry point.
+"""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from artdeco_lite.cli import main
+from artdeco_lite.networks import Detailizer
+
+
+@pytest.fixture()
+def work(tmp_path):
+    torch.manual_seed(0)
+    # density_bias 40: softplus(logit + 40) > 30 everywhere in the mask, so even random weights give a surface.
+    Detailizer(width=2, density_bias=40.0).save(tmp_path / "solid.pt", prompt="a wooden chair", category="chair")
+    Detailizer(width=2).save(tmp_path / "faint.pt", prompt="a wooden chair", category="chair")  # density < 30
+    v = np.zeros((8, 8, 8), np.uint8)
+    v[2:6, 2:6, 0:5] = 1
+    np.save(tmp_path / "ok.npy", v)
+    np.save(tmp_path / "flat.npy", v[0])
+    np.save(tmp_path / "half.npy", v * 0.5)
+    np.save(tmp_path / "empty.npy", np.zeros((8, 8, 8), bool))
+    nan = v.astype(np.float32)
+    nan[0, 0, 0] = np.nan
+    np.save(tmp_path / "nan.npy", nan)
+    np.save(tmp_path / "objects.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    (tmp_path / "out").mkdir()
+    return tmp_path
+
+
+def _run(capsys, argv):
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_detailize_writes_a_mesh(work, capsys):
+    out = work / "out" / "chair.glb"
+    rc, stdout, err = _run(capsys, ["detailize", work / "ok.npy", "--detailizer", work / "solid.pt", "--out", out])
+    assert rc == 0, err
+    assert out.is_file() and out.stat().st_size > 0 and "vertices" in stdout
+    import trimesh
+
+    mesh = trimesh.load(out, force="mesh")
+    assert np.abs(mesh.vertices).max() <= 1.0 and len(mesh.faces) > 0
+
+
+BAD = {
+    "wrong shape": (["detailize", "{w}/flat.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}"], "3D array"),
+    "non-binary": (["detailize", "{w}/half.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}"], "binary"),
+    "empty": (["detailize", "{w}/empty.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}"], "empty"),
+    "nan": (["detailize", "{w}/nan.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}"], "NaN"),
+    "pickle": (["detailize", "{w}/objects.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}"], "readable .npy"),
+    "missing file": (["detailize", "{w}/nope.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}"], "not found"),
+    "unknown detailizer": (["detailize", "{w}/ok.npy", "--detailizer", "no_such", "--out", "{o}"],
+                           "unknown detailizer 'no_such'"),
+    "missing checkpoint": (["detailize", "{w}/ok.npy", "--detailizer", "{w}/gone.pt", "--out", "{o}"], "not found"),
+    "bad suffix": (["detailize", "{w}/ok.npy", "--detailizer", "{w}/solid.pt", "--out", "{w}/out/x.stl"],
+                   "unknown mesh format"),
+    "nothing above threshold": (["detailize", "{w}/ok.npy", "--detailizer", "{w}/faint.pt", "--out", "{o}"],
+                                "nothing to export"),
+    "bad threshold": (["detailize", "{w}/ok.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}",
+                       "--threshold", "abc"], "invalid float"),
+    "missing option": (["detailize", "{w}/ok.npy", "--out", "{o}"], "--detailizer"),
+    "unknown command": (["frobnicate"], "invalid choice"),
+    "evaluate unknown": (["evaluate", "--detailizer", "no_such"], "unknown detailizer"),
+    "evaluate n-shapes": (["evaluate", "--detailizer", "{w}/solid.pt", "--n-shapes", "0"], "n-shapes"),
+    "info unknown": (["info", "no_such"], "unknown detailizer"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_input_one_error_line_exit_2_no_file(work, capsys, case):
+    argv, match = BAD[case]
+    argv = [a.format(w=work, o=work / "out" / "shape.glb") for a in argv]
+    rc, out, err = _run(capsys, argv)
+    lines = err.splitlines()
+    assert rc == 2
+    assert len(lines) == 1 and lines[0].startswith("error: ") and match in lines[0], err
+    assert list((work / "out").iterdir()) == []  # nothing written, not even a temporary file
+
+
+def test_train_rejects_unknown_prompt_word(work, capsys):
+    pytest.importorskip("artdeco_lite.toyworld")
+    rc, out, err = _run(capsys, ["train", "--prompt", "a qwzxv chair", "--out", work / "out" / "x.pt"])
+    assert rc == 2 and len(err.splitlines()) == 1 and err.startswith("error: ") and "qwzxv" in err
+    assert list((work / "out").iterdir()) == []
+
+
+def test_module_entry_point_reports_errors_the_same_way(work):
+    r = subprocess.run([sys.executable, "-m", "artdeco_lite", "detailize", str(work / "half.npy"),
+                        "--detailizer", str(work / "solid.pt"), "--out", str(work / "out" / "s.glb")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and r.stderr.startswith("error: ")
+    assert list((work / "out").iterdir()) == []
+
+
+def test_list_info_and_evaluate(work, capsys, monkeypatch):
+    from artdeco_lite import api
+
+    monkeypatch.setattr(api, "CHECKPOINT_DIR", work)
+    rc, out, err = _run(capsys, ["list"])
+    assert rc == 0 and [line.split()[0] for line in out.splitlines()] == ["faint", "solid"]
+    rc, out, err = _run(capsys, ["info", "solid"])
+    assert rc == 0 and '"prompt": "a wooden chair"' in out
+    rc, out, err = _run(capsys, ["evaluate", "--detailizer", "solid", "--n-shapes", "1", "--no-style"])
+    assert rc == 0, err
+    header, rule, row = out.splitlines()[-3:]
+    assert header.split()[:5] == ["detailizer", "prompt", "shapes", "Strict-IoU", "Loose-IoU"]
+    cells = row.split()
+    assert cells[0] == "solid" and cells[-2] == "n/a"  # style skipped
+    # The filled structure mask covers every coarse voxel: Loose-IoU is exactly 1.
+    assert float(cells[-3]) == 1.0 and 0.0 < float(cells[-4]) < 1.0

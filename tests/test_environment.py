@@ -1,0 +1,56 @@
+"""The two dependency lists (pyproject.toml for pip, environment.yml for conda) must name the same packages."""
+import re
+import tomllib
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+# conda-forge names that differ from PyPI names
+CONDA_TO_PYPI = {"pytorch": "torch"}
+
+
+def _name(req: str) -> str:
+    return re.split(r"[<>=!~ \[]", req.strip(), maxsplit=1)[0].lower().replace("_", "-")
+
+
+def _pyproject_names():
+    meta = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    runtime = {_name(r) for r in meta["dependencies"]}
+    dev = {_name(r) for r in meta["optional-dependencies"]["dev"]}
+    return runtime, dev
+
+
+def _environment_names():
+    env = yaml.safe_load((ROOT / "environment.yml").read_text())
+    names = set()
+    for dep in env["dependencies"]:
+        if isinstance(dep, dict):
+            names |= {_name(p) for p in dep["pip"] if not p.startswith("-e")}
+        else:
+            n = _name(dep)
+            names.add(CONDA_TO_PYPI.get(n, n))
+    return names - {"python", "pip"}, env
+
+
+def test_environment_and_pyproject_name_the_same_dependencies():
+    runtime, dev = _pyproject_names()
+    conda, _ = _environment_names()
+    assert conda == runtime | dev, (
+        f"only in environment.yml: {sorted(conda - runtime - dev)}; "
+        f"only in pyproject.toml: {sorted((runtime | dev) - conda)}")
+
+
+def test_environment_installs_the_package_itself_and_python_311():
+    _, env = _environment_names()
+    pip_entries = [d for d in env["dependencies"] if isinstance(d, dict)][0]["pip"]
+    assert "-e ." in pip_entries
+    assert "python=3.11" in env["dependencies"]
+    assert "conda-forge" in env["channels"]
+
+
+def test_torch_requirement_is_a_range_that_the_cpu_wheel_satisfies():
+    meta = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    torch_req = [r for r in meta["dependencies"] if _name(r) == "torch"]
+    assert torch_req == ["torch>=2.2"], torch_req
+    assert "torch==2.13.0" in (ROOT / "Makefile").read_text()

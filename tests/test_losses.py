@@ -1,0 +1,188 @@
+"""SDS and mask losses (paper §3.2) against the closed form of a Gaussian prior."""
+import pytest
+import torch
+import torch.nn as nn
+
+from artdeco_lite.guidance import GaussianGuidance, Guidance
+from artdeco_lite.losses import (mask_loss, sample_timesteps, sds_loss, sds_loss_eps, sds_loss_x0, sds_weight,
+                                 total_loss)
+
+PROMPT = "a red chair"
+S0 = 0.1  # prior std
+
+
+def make_guidance(size=16):
+    g = torch.Generator().manual_seed(0)
+    mu = torch.rand(3, size, size, generator=g) * 1.6 - 0.8  # prompt mean in [-0.8, 0.8]
+    return GaussianGuidance({PROMPT: mu}, std=S0, num_views=4)
+
+
+def make_rgb(n=8, size=16, seed=1):
+    return torch.rand(n, 3, size, size, generator=torch.Generator().manual_seed(seed)).requires_grad_(True)
+
+
+def closed_form(guid, x, t_img, scale, form):
+    """E_eps of the per-image SDS gradient with CFG: the CFG estimate of a Gaussian prior is the exact estimate of
+    a Gaussian with mean mu_u + s (mu_c - mu_u), so the DreamFusion closed form applies with that mean.
+    Returns (mean, std of one sample) per element."""
+    a, s = guid.schedule.alpha_sigma(t_img, like=x)
+    mu_c = guid.mu[guid.prompts.index(PROMPT)]
+    mu_u = guid.mu[guid.prompts.index("")]
+    mu = mu_u + scale * (mu_c - mu_u)
+    d = a**2 * S0**2 + s**2
+    if form == "eps":  # w = 1 - abar = sigma^2 ("sds" weighting)
+        w = s**2
+        return w * s * a * (x - mu) / d, (w * a**2 * S0**2 / d).expand_as(x)
+    # x0 form: x - E[x0_hat] = (sigma/alpha) E[eps_hat - eps] = sigma^2 (x - mu) / d
+    return s**2 * (x - mu) / d, (s * a * S0**2 / d).expand_as(x)
+
+
+@pytest.mark.parametrize("form,scale", [("eps", 1.0), ("eps", 7.5), ("x0", 1.0), ("x0", 7.5)])
+def test_sds_gradient_matches_gaussian_closed_form(form, scale):
+    guid = make_guidance()
+    cond = guid.encode_prompt([PROMPT])
+    gen = torch.Generator().manual_seed(123)
+    rgb = make_rgb()
+    x = (rgb.detach() * 2 - 1)  # encode_images at native size: [0,1] -> [-1,1]
+    reps, diff, sd = 64, 0.0, None
+    for _ in range(reps):
+        if form == "eps":
+            out = sds_loss_eps(guid, rgb, cond, None, (0.02, 0.98), scale, "sds", gen)
+        else:
+            out = sds_loss_x0(guid, rgb, cond, None, (0.02, 0.98), scale, recon_std_rescale=0.0, generator=gen)
+        mean, sd = closed_form(guid, x, out.t.repeat_interleave(4), scale, form)
+        diff = diff + (out.grad - mean) / reps
+        assert out.t.shape == (2,) and out.t.dtype == torch.long
+    # Monte-Carlo tolerance from the exact per-sample std (t varies between reps: bound by the largest std)
+    tol = 5 * float(sd.max()) / reps**0.5 + 1e-5
+    assert diff.abs().max() < max(tol, 1e-4), (float(diff.abs().max()), tol)
+    # a wrong prior mean would be far off: the signal is much larger than the tolerance
+    assert float(mean.abs().max()) > 20 * tol
+
+
+def test_loss_gradient_is_grad_over_n():
+    guid = make_guidance()
+    rgb = make_rgb()
+    out = sds_loss_eps(guid, rgb, guid.encode_prompt([PROMPT]), None, (0.2, 0.8), 50.0, "sds",
+                       torch.Generator().manual_seed(0))
+    out.loss.backward()
+    # d loss / d x = grad / N, and x = 2 rgb - 1
+    torch.testing.assert_close(rgb.grad, 2 * out.grad / rgb.shape[0], rtol=1e-5, atol=1e-7)
+    assert out.grad_norm == pytest.approx(float(out.grad.norm()))
+
+
+def test_x0_form_equals_eps_form_with_sigma_over_alpha_weight():
+    guid = make_guidance()
+    cond = guid.encode_prompt([PROMPT])
+    rgb = make_rgb()
+    t = torch.tensor([150, 700])
+    a = sds_loss_x0(guid, rgb, cond, None, guidance_scale=50.0, recon_std_rescale=0.0,
+                    generator=torch.Generator().manual_seed(5), t=t)
+    b = sds_loss_eps(guid, rgb, cond, None, guidance_scale=50.0, weighting="sigma_over_alpha",
+                     generator=torch.Generator().manual_seed(5), t=t)
+    torch.testing.assert_close(a.grad, b.grad, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(a.loss, b.loss, rtol=1e-4, atol=1e-4)
+
+
+def test_recon_std_rescale_matches_text_branch_std_per_group():
+    guid = make_guidance()
+    cond = guid.encode_prompt([PROMPT])
+    rgb = make_rgb()
+    t = torch.tensor([300, 800])
+
+    def run(scale, r):
+        return sds_loss_x0(guid, rgb, cond, None, guidance_scale=scale, recon_std_rescale=r,
+                           generator=torch.Generator().manual_seed(9), t=t).x0_hat
+
+    text_only = run(1.0, 0.0)  # same eps: x0_hat from eps_text
+    raw, full, half = run(50.0, 0.0), run(50.0, 1.0), run(50.0, 0.5)
+    std = lambda z: z.reshape(2, -1).std(dim=1)  # noqa: E731  per 4-view group
+    torch.testing.assert_close(std(full), std(text_only), rtol=1e-4, atol=1e-6)
+    assert not torch.allclose(std(raw), std(text_only), rtol=1e-2)
+    torch.testing.assert_close(half, 0.5 * (raw + full), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(run(1.0, 1.0), text_only, rtol=1e-5, atol=1e-5)  # scale 1: factor 1
+
+
+class TinyLearnedPrior(Guidance):
+    """A guidance with trainable-looking parameters, to show none of them receives a gradient."""
+
+    num_views, image_size = 4, 16
+
+    def __init__(self):
+        super().__init__()
+        self.net = nn.Conv2d(3, 3, 3, padding=1)
+        self.embed = nn.Embedding(2, 3)
+
+    def encode_prompt(self, prompts):
+        return torch.tensor([0 if p == "" else 1 for p in prompts])
+
+    def predict_noise(self, x_t, t, cond, c2w=None):
+        return self.net(x_t) + self.embed(cond)[:, :, None, None]
+
+
+@pytest.mark.parametrize("form", ["x0", "eps"])
+def test_gradient_reaches_generator_not_prior(form):
+    torch.manual_seed(0)
+    prior = TinyLearnedPrior()
+    gen_net = nn.Sequential(nn.Conv2d(3, 8, 3, padding=1), nn.ReLU(), nn.Conv2d(8, 3, 3, padding=1))
+    z = torch.randn(4, 3, 16, 16)
+    rgb = torch.sigmoid(gen_net(z))
+    out = sds_loss(form, prior, rgb, prior.encode_prompt(["a chair"]), torch.eye(4).expand(4, 4, 4),
+                   t_range=(0.1, 0.9), guidance_scale=50.0, generator=torch.Generator().manual_seed(0))
+    out.loss.backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in gen_net.parameters())
+    assert all(p.grad is None for p in prior.parameters())
+
+
+def test_one_t_per_group_and_range():
+    t = sample_timesteps((0.02, 0.5), 1000, 1000, torch.Generator().manual_seed(0))
+    assert t.shape == (1000,) and int(t.min()) >= 20 and int(t.max()) <= 500
+    assert int(t.min()) < 40 and int(t.max()) > 480  # covers the range
+    assert set(sample_timesteps((0.98, 0.98), 5, 1000).tolist()) == {980}
+
+
+def test_weightings():
+    guid = make_guidance()
+    t = torch.tensor([10, 500, 990])
+    x = torch.zeros(3, 3, 4, 4)
+    a, s = guid.schedule.alpha_sigma(t, like=x)
+    torch.testing.assert_close(sds_weight("sds", guid, t, x), 1 - a**2)
+    torch.testing.assert_close(sds_weight("uniform", guid, t, x), torch.ones_like(a))
+    torch.testing.assert_close(sds_weight("fantasia3d", guid, t, x), a * (1 - a**2))
+    torch.testing.assert_close(sds_weight("sigma_over_alpha", guid, t, x), s / a)
+
+
+def test_mask_loss_and_total():
+    op = torch.rand(4, 1, 16, 16, generator=torch.Generator().manual_seed(0))
+    assert float(mask_loss(op, op.clone())) == 0.0
+    other = torch.zeros_like(op)
+    assert float(mask_loss(op, other)) == pytest.approx(float((op**2).mean()))
+    assert float(total_loss(torch.tensor(2.0), torch.tensor(0.5), 10.0)) == 7.0
+    with pytest.raises(ValueError, match="same shape"):
+        mask_loss(op, op[:2])
+    with pytest.raises(ValueError, match="lambda_reg"):
+        total_loss(torch.tensor(1.0), torch.tensor(1.0), -1.0)
+
+
+def test_bad_inputs_raise_clear_errors():
+    guid = make_guidance()
+    cond = guid.encode_prompt([PROMPT])
+    rgb = make_rgb(n=8)
+    with pytest.raises(ValueError, match="multiple of the prior's num_views"):
+        sds_loss_eps(guid, make_rgb(n=6), cond, None)
+    with pytest.raises(ValueError, match="t_range"):
+        sds_loss_eps(guid, rgb, cond, None, t_range=(0.8, 0.2))
+    with pytest.raises(ValueError, match="weighting"):
+        sds_loss_eps(guid, rgb, cond, None, weighting="bogus")
+    with pytest.raises(ValueError, match="recon_std_rescale"):
+        sds_loss_x0(guid, rgb, cond, None, recon_std_rescale=1.5)
+    with pytest.raises(ValueError, match="cond must have"):
+        sds_loss_x0(guid, rgb, cond.repeat(3), None)
+    with pytest.raises(ValueError, match="c2w"):
+        sds_loss_x0(guid, rgb, cond, torch.eye(4).expand(3, 4, 4))
+    with pytest.raises(ValueError, match="one entry per view group"):
+        sds_loss_x0(guid, rgb, cond, None, t=torch.tensor([1, 2, 3]))
+    with pytest.raises(ValueError, match="SDS form"):
+        sds_loss("v", guid, rgb, cond, None, t_range=(0.1, 0.9), guidance_scale=1.0)
+    with pytest.raises(ValueError, match=r"\(N, 3, H, W\)"):
+        sds_loss_x0(guid, rgb[:, :2], cond, None)
