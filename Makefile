@@ -29,6 +29,7 @@ demo: setup
 	$(PY) -m artdeco_lite demo
 
 test: setup
+	@bash scripts/install_chromium.sh
 	$(PY) -m pytest tests --nbval-lax notebooks
 
 test-fast: setup

@@ -72,7 +72,8 @@ def load_detailizer(name_or_path, checkpoint_dir=None):
 
 
 def detailizer_info(name_or_path, checkpoint_dir=None) -> dict:
-    """Metadata of a checkpoint (prompt, category, steps, seed, wall time, training config, ...) + path, size, net config."""
+    """A checkpoint's metadata (prompt, category, steps, seed, wall time, training config, ...) plus its path,
+    parameter count and network config (``detailizer_config``)."""
     det = load_detailizer(name_or_path, checkpoint_dir)
     info = dict(det.metadata)
     info["detailizer_config"] = dataclasses.asdict(det.config)

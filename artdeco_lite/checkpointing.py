@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["capture_rng_state", "restore_rng_state", "atomic_torch_save", "load_checkpoint"]
+__all__ = ["capture_rng_state", "restore_rng_state", "atomic_torch_save", "training_state", "load_checkpoint",
+           "check_resumable"]
 
 
 def capture_rng_state(generator: torch.Generator) -> dict:
@@ -73,3 +74,19 @@ def load_checkpoint(path, required=("model", "optimizer", "step", "rng", "histor
         raise ValueError(f"{path} is not a training checkpoint (missing {missing}); "
                          "a Detailizer.save file holds weights only -- load it with Detailizer.load")
     return payload
+
+
+def training_state(config: dict, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                   generator: torch.Generator, step: int, history: list) -> dict:
+    """The payload of a training checkpoint (everything :func:`load_checkpoint` requires)."""
+    return {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": int(step),
+            "rng": capture_rng_state(generator), "history": history, "config": config}
+
+
+def check_resumable(saved: dict, now: dict, path, may_differ=()) -> None:
+    """Raise a ValueError naming the config fields (other than ``may_differ``) that differ from the checkpoint's."""
+    norm = lambda v: list(v) if isinstance(v, (tuple, list)) else v  # noqa: E731  (tuples come back as lists)
+    diff = [k for k in now if k not in may_differ and norm(saved.get(k)) != norm(now[k])]
+    if diff:
+        raise ValueError(f"cannot resume from {path}: the config differs in {diff} "
+                         f"(saved {[saved.get(k) for k in diff]}, now {[now[k] for k in diff]})")

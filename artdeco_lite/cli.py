@@ -17,6 +17,7 @@ import numpy as np
 __all__ = ["main", "build_parser"]
 
 EXIT_BAD_INPUT = 2
+MAX_K = 64  # largest coarse grid `detailize` accepts (output (4k)^3; the paper uses k = 32)
 
 
 class UsageError(ValueError):
@@ -75,12 +76,20 @@ def cmd_detailize(args) -> int:
 
     check_mesh_suffix(args.out)  # before any work: a bad suffix must not cost a forward pass
     v = load_voxels_npy(args.input)
+    k = v.shape[0]
+    if k > MAX_K:
+        raise ValueError(f"input grid is {k}^3; the output would be {4 * k}^3 (too large for a CPU): use k <= {MAX_K} "
+                         "(e.g. artdeco_lite.voxels.downsample_max)")
     det = load_detailizer(args.detailizer)
+    trained_k = det.metadata.get("k")
+    if trained_k is not None and int(trained_k) != k:
+        print(f"note: this detailizer was trained on {trained_k}^3 grids; the input is {k}^3 (it still runs: the "
+              "networks are fully convolutional, but details will be scaled differently)")
     t0 = time.perf_counter()
     density, albedo = det.detailize(v)
     ms = (time.perf_counter() - t0) * 1e3
     mesh = export_mesh(density, albedo, args.out, threshold=args.threshold, smooth=args.smooth)
-    k, K = v.shape[0], density.shape[0]
+    K = density.shape[0]
     print(f"wrote {args.out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces "
           f"({k}^3 -> {K}^3 in {ms:.0f} ms, iso-level {args.threshold:g})")
     return 0
@@ -125,7 +134,8 @@ def _slug(text: str) -> str:
 
 def cmd_evaluate(args) -> int:
     from .api import list_detailizers, load_detailizer
-    from .demo import SUMMARY_COLUMNS, evaluate_detailizer, format_table, judge_missing, summarize, test_shapes
+    from .demo import (SUMMARY_COLUMNS, TABLE_LEGEND, evaluate_detailizer, format_table, judge_missing, summarize,
+                       test_shapes)
 
     if args.n_shapes < 1:
         raise UsageError(f"--n-shapes must be >= 1; got {args.n_shapes}")
@@ -143,6 +153,7 @@ def cmd_evaluate(args) -> int:
         rows = evaluate_detailizer(det, shapes, prompt, progress=str(name), style=not args.no_style)
         summary.append(summarize(str(name), prompt, rows))
     print(format_table(summary, SUMMARY_COLUMNS))
+    print(TABLE_LEGEND)
     return 0
 
 

@@ -52,19 +52,20 @@ def test_shapes(category: str, n: int, k: int = 16, cfg: DemoConfig | None = Non
     """``n`` shapes evenly spaced over a coarse split of ``category``, as (label, bool (k, k, k)) pairs.
 
     Falls back to procedural shapes (:func:`artdeco_lite.shapes.make_shape`, seeds 1000+ for "test", 0+
-    otherwise) when the dataset module is not available.
+    otherwise) when the dataset module or that category's file is not available.
     """
     try:
         from .datasets import load_coarse_dataset
-    except ImportError:
+
+        grids = np.asarray(load_coarse_dataset(category, k=k, split=split))
+    except (ImportError, FileNotFoundError) as e:
         from .shapes import make_shape
 
         s0 = 1000 if split == "test" else 0
         if cfg is not None:
-            say(cfg, f"note: artdeco_lite.datasets not available; using procedural {category} shapes "
-                     f"(seeds {s0}+)")
+            say(cfg, f"note: no coarse {split} set for {category} ({' '.join(str(e).split())}); using procedural "
+                     f"shapes (seeds {s0}+)")
         return [(f"{category}_s{s0 + i}", make_shape(category, k=k, seed=s0 + i)) for i in range(n)]
-    grids = np.asarray(load_coarse_dataset(category, k=k, split=split))
     idx = np.unique(np.linspace(0, len(grids) - 1, min(n, len(grids))).round().astype(int))  # spread over the split
     return [(f"{category}_{split}{i}", grids[i].astype(bool)) for i in idx]
 
@@ -175,6 +176,11 @@ def format_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
     return "\n".join(lines)
 
 
+TABLE_LEGEND = ("Strict-IoU = |v & v'| / |v | v'|, Loose-IoU = |v & v'| / |v|  (v' = density > 30 max-pooled to k; "
+                "supplementary 'Evaluation metrics')\n"
+                "style = the toy judge's CLIP-score analogue, 100 * p(prompt's style | view), chance 12.5\n"
+                "ms/shape = one detailization (k^3 -> (4k)^3) on this machine")
+
 SUMMARY_COLUMNS = [("detailizer", "detailizer", ""), ("prompt", "prompt", ""), ("n", "shapes", "d"),
                    ("strict_iou", "Strict-IoU", ".3f"), ("loose_iou", "Loose-IoU", ".3f"),
                    ("style", "style", ".1f"), ("ms", "ms/shape", ".1f")]
@@ -268,12 +274,13 @@ def run_demo(cfg: DemoConfig | None = None) -> list[dict]:
             except ValueError as e:  # nothing above the export threshold (e.g. an untrained net)
                 say(cfg, f"no mesh for {name} / {r['label']}: {e}")
             title = f"{name}\n{r['label']}\nS {r['strict_iou']:.2f} L {r['loose_iou']:.2f}"
+            title += "" if math.isnan(r["style"]) else f" st {r['style']:.0f}"
             sheet.append((title, r["coarse"], r["views"]))
         summary.append(summarize(name, prompt, rows))
     save_sheet(sheet, cfg.out / "sheet.png", cfg.image_size, cfg.n_samples)
     print(f"\nwrote {cfg.out / 'sheet.png'} and {n_meshes} meshes (GLB, iso-level {EXPORT_THRESHOLD:g}) "
           f"in {cfg.out / 'meshes'}/")
-    print("\n" + format_table(summary, SUMMARY_COLUMNS) + "\n", flush=True)
+    print("\n" + format_table(summary, SUMMARY_COLUMNS) + "\n" + TABLE_LEGEND + "\n", flush=True)
     live_training(cfg)
     print(f"demo finished in {time.perf_counter() - t_start:.0f} s; outputs in {cfg.out}/")
     return summary

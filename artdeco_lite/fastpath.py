@@ -142,7 +142,7 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
         density (1, 1, K, K, K) float32, albedo (1, 3, K, K, K) float32 (0 outside the crop), path str.
         Also sets ``model.last_crop`` to the coarse box used (None = the whole grid).
     """
-    path = choose_path(fast)
+    path = choose_path(fast) if v.device.type == "cpu" else FP32_PATH  # the bf16 autocast here is CPU-only
     f = model.config.factor
     mask = model.mask(v)  # (1, 1, K, K, K)
     box = crop_box(mask, f, model.receptive_field()) if crop else None

@@ -23,15 +23,15 @@ import os
 import numpy as np
 
 from .export import EXPORT_THRESHOLD
+from .viz import CAMERA, setup_headless, voxel_mesh, voxel_plotter
 from .voxels import structure_mask, validate_voxels
 
-__all__ = ["density_grid", "voxel_mesh", "isosurface", "display_threshold", "voxels_plotter", "mask_plotter",
+__all__ = ["density_grid", "voxel_surface", "isosurface", "display_threshold", "coarse_plotter", "mask_plotter",
            "isosurface_plotter", "slices_plotter", "mesh_plotter", "density_slices_figure",
            "rendered_views_figure", "screenshot", "png_bytes"]
 
-WINDOW = (480, 400)  # default off-screen window (width, height) in pixels
-CAMERA = [(-2.6, -3.4, 2.2), (0.0, 0.0, -0.1), (0.0, 0.0, 1.0)]  # fixed 3/4 front-left view (front faces -y)
-COARSE_COLOR = "#b0b0b0"  # coarse voxels: light grey
+WINDOW = (420, 340)  # default off-screen window (width, height) in pixels
+COARSE_COLOR = "#c8c8c8"  # coarse voxels: light grey
 SURFACE_COLOR = "#d9c7a7"  # iso-surface without albedo: warm grey
 
 
@@ -64,15 +64,9 @@ def density_grid(density, albedo=None):
     return g
 
 
-def voxel_mesh(v):
-    """Surface (``pyvista.PolyData``) of the occupied cubes of a bool grid (k, k, k); cube i spans [-1+2i/k, -1+2(i+1)/k]."""
-    import pyvista as pv
-
-    a = validate_voxels(v)
-    k = a.shape[0]
-    g = pv.ImageData(dimensions=(k + 1,) * 3, spacing=(2.0 / k,) * 3, origin=(-1.0,) * 3)
-    g.cell_data["occupied"] = a.ravel(order="F").astype(np.uint8)
-    return g.threshold(0.5, scalars="occupied").extract_surface(algorithm=None)
+def voxel_surface(v):
+    """Outer surface (``pyvista.PolyData``) of the cubes of a bool grid (k, k, k) (:func:`viz.voxel_mesh`)."""
+    return voxel_mesh(v).extract_surface(algorithm=None)
 
 
 def display_threshold(density, threshold: float = EXPORT_THRESHOLD) -> tuple[float, str]:
@@ -111,8 +105,6 @@ def isosurface(density, albedo=None, threshold: float = EXPORT_THRESHOLD):
 def _plotter(window_size=WINDOW, title: str | None = None):
     import pyvista as pv
 
-    from .viz import setup_headless
-
     setup_headless()
     pl = pv.Plotter(off_screen=True, window_size=list(window_size))
     pl.set_background("white")
@@ -122,22 +114,20 @@ def _plotter(window_size=WINDOW, title: str | None = None):
 
 
 def _frame(pl, camera=None):
-    """Fixed camera on the [-1, 1]^3 cube (the same for every shape, so views can be compared)."""
+    """Fixed camera on the [-1, 1]^3 cube (:data:`viz.CAMERA`, the same for every shape, so views compare)."""
     pl.camera_position = camera or CAMERA
     pl.camera.view_angle = 30.0
     return pl
 
 
-def voxels_plotter(v, color: str = COARSE_COLOR, highlight=None, window_size=WINDOW, title=None, camera=None):
-    """Coarse voxels as shaded cubes; ``highlight=(lo, hi)`` (index box, hi exclusive) draws a red box outline."""
+def coarse_plotter(v, color: str = COARSE_COLOR, highlight=None, window_size=WINDOW, title=None, camera=None):
+    """Coarse voxels (:func:`viz.voxel_plotter`) on white; ``highlight=(lo, hi)`` (index box, hi exclusive) draws a red box outline."""
     import pyvista as pv
 
     pl = _plotter(window_size, title)
-    a = validate_voxels(v, allow_empty=True)
+    a = validate_voxels(v)
     k = a.shape[0]
-    if a.any():
-        pl.add_mesh(voxel_mesh(a), color=color, show_edges=True, edge_color="#666666", line_width=0.5, ambient=0.3)
-    pl.add_mesh(pv.Box((-1, 1, -1, 1, -1, 1)), style="wireframe", color="#cccccc", line_width=1)
+    voxel_plotter(a, color=color, plotter=pl)
     if highlight is not None:
         lo, hi = (np.asarray(b, dtype=float) for b in highlight)
         b = np.stack([-1 + lo * 2 / k, -1 + hi * 2 / k], 1).ravel()  # (xmin, xmax, ymin, ymax, zmin, zmax)
@@ -148,10 +138,10 @@ def voxels_plotter(v, color: str = COARSE_COLOR, highlight=None, window_size=WIN
 
 def mask_plotter(v, factor: int = 4, dilate: str = "coarse", window_size=WINDOW, camera=None):
     """The structure mask v_m of §3.1 (translucent blue) around the coarse voxels (grey)."""
-    pl = voxels_plotter(v, window_size=window_size, title=f"coarse voxels + structure mask (dilate={dilate})",
+    pl = coarse_plotter(v, window_size=window_size, title=f"coarse voxels + structure mask (dilate={dilate})",
                         camera=camera)
     m = structure_mask(v, factor=factor, dilate=dilate)
-    pl.add_mesh(voxel_mesh(m), color="#3070ff", opacity=0.25)
+    pl.add_mesh(voxel_surface(m), color="#3070ff", opacity=0.25)
     return pl
 
 
@@ -179,7 +169,7 @@ def isosurface_plotter(density, albedo=None, thresholds=(EXPORT_THRESHOLD,), win
             if surf.n_points:
                 pl.add_mesh(surf, color=c[:3], opacity=0.35, smooth_shading=True)
             entries.append([f"density = {lvl:g}" + ("" if surf.n_points else " (empty)"), c[:3]])
-        pl.add_legend(entries, bcolor="white", size=(0.3, 0.05 * len(levels)))
+        pl.add_legend(entries, bcolor="white", loc="upper left", size=(0.42, 0.07 * len(levels)), face=None)
     return _frame(pl, camera)
 
 
@@ -191,7 +181,7 @@ def slices_plotter(density, x: float = 0.0, y: float = 0.0, z: float = 0.0, log:
     name = "log10(1 + density)" if log else "density"
     g.point_data[name] = np.log10(1.0 + g.point_data["density"]) if log else g.point_data["density"]
     pl = _plotter(window_size)
-    pl.add_mesh(g.slice_orthogonal(x=x, y=y, z=z), scalars=name, cmap="magma", scalar_bar_args={"title": name})
+    pl.add_mesh(g.slice_orthogonal(x=x, y=y, z=z), scalars=name, cmap="magma", scalar_bar_args={"title": name, "color": "black", "position_x": 0.2, "width": 0.6, "fmt": "%.2g"})
     if threshold is not None and float(g.point_data["density"].max()) > threshold:
         pl.add_mesh(g.contour([float(threshold)], scalars="density"), color="white", opacity=0.15)
     return _frame(pl, camera)

@@ -29,15 +29,15 @@ from .shapes import CATEGORIES
 from .styles import STYLES
 from .text import parse_prompt
 
-__all__ = ["JudgeConfig", "JudgeNet", "JUDGE_PATH", "load_judge", "save_judge", "classify", "judge_features", "style_score",
-           "render_fid", "frechet_distance", "prepare_images"]
+__all__ = ["JudgeConfig", "JudgeNet", "JUDGE_PATH", "load_judge", "save_judge", "classify", "judge_features",
+           "style_score", "render_fid", "frechet_distance", "prepare_images"]
 
 JUDGE_PATH = Path(__file__).resolve().parents[1] / "data" / "judge" / "judge.pt"
 
 
 @dataclass
 class JudgeConfig:
-    widths: tuple = (32, 64, 128)  # conv widths at 32, 16, 8 pixels (two 3x3 convs each, then 2x2 pooling)
+    widths: tuple = (16, 32, 64)  # conv widths at 32, 16, 8 pixels (two 3x3 convs each, then 2x2 pooling)
     feature_dim: int = 128  # penultimate feature size (the Render-FID features)
     image_size: int = 32  # input side; larger/smaller images are area-resized
     n_styles: int = len(STYLES)  # style head

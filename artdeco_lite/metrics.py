@@ -88,7 +88,7 @@ def strict_iou(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> float
 
 
 def loose_iou(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> float:
-    """Loose-IoU = |v & v'| / |v|: the share of coarse voxels the detailed shape fills (see :func:`structure_scores`)."""
+    """Loose-IoU = |v & v'| / |v|: the share of coarse voxels that the detailed shape fills (see structure_scores)."""
     return structure_scores(density, coarse, threshold).loose_iou
 
 

@@ -135,7 +135,8 @@ class Detailizer(nn.Module):
         self.G_d = UpsampleCNN(1, 1, config.width, config.leaky_slope)
         self.G_a = UpsampleCNN(1, config.albedo_channels, config.width, config.leaky_slope)
         self.metadata: dict = {}
-        self.last_path: str | None = None  # which kernels `detailize` used last ("bf16+channels_last", "fp32", ...)
+        self.last_path: str | None = None  # which kernels `detailize` used last ("bf16+channels_last" or "fp32")
+        self.last_crop = None  # the coarse box `detailize` ran the CNNs on last ((x0, x1), (y0, y1), (z0, z1)) or None
 
     # ------------------------------------------------------------------ differentiable path (trainer)
     def mask(self, v: torch.Tensor) -> torch.Tensor:
@@ -180,7 +181,8 @@ class Detailizer(nn.Module):
         """
         from . import fastpath  # local import: fastpath imports this module's names
 
-        v = torch.from_numpy(validate_voxels(voxels).astype(np.float32))[None, None]
+        device = next(self.parameters()).device
+        v = torch.from_numpy(validate_voxels(voxels).astype(np.float32))[None, None].to(device)
         was_training = self.training
         self.eval()
         try:
@@ -188,7 +190,7 @@ class Detailizer(nn.Module):
         finally:
             self.train(was_training)
         self.last_path = path
-        return density[0, 0].numpy(), np.ascontiguousarray(albedo[0].permute(1, 2, 3, 0).numpy())
+        return density[0, 0].cpu().numpy(), np.ascontiguousarray(albedo[0].permute(1, 2, 3, 0).cpu().numpy())
 
     # ------------------------------------------------------------------ introspection
     def num_parameters(self) -> int:

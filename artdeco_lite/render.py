@@ -178,8 +178,9 @@ def _march_dense(grid, o, d, jitter, n_samples, chunk):
 def _march_sparse(grid, o, d, jitter, n_samples, occ_dil, chunk):
     """Empty-space skipping path; same samples and same result as :func:`_march_dense`.
 
-    occ_dil : (K,K,K) bool, occupancy dilated by one voxel (in (z,y,x)-reversed axis order like o, d):
-    a sample whose nearest voxel is not in it has all 8 trilinear neighbours empty, i.e. sigma = 0."""
+    occ_dil : (K,K,K) bool, the occupancy dilated by one voxel, axes ordered (z, y, x) like ``o`` and ``d``.
+    A sample whose nearest voxel is not in it has all 8 trilinear neighbours empty, i.e. sigma = 0 exactly.
+    (The per-ray cumulative sum runs in float64 over the kept samples of a chunk, so long chunks stay exact.)"""
     R, C, K = o.shape[0], grid.shape[0], grid.shape[-1]
     dt = grid.dtype
     out_op, out_dep = grid.new_zeros(R), grid.new_zeros(R)

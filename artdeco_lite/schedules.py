@@ -26,12 +26,8 @@ __all__ = [
     "Ramp",
     "OFFICIAL_STAGE1_STEPS",
     "OFFICIAL_TOTAL_STEPS",
-    "official_t_min",
-    "official_t_max",
-    "official_lambda_reg",
-    "official_stage2_t_min",
-    "official_stage2_t_max",
-    "official_stage2_lambda_reg",
+    "OFFICIAL_STAGE1",
+    "OFFICIAL_STAGE2",
     "CurriculumSchedules",
 ]
 
@@ -67,7 +63,11 @@ class Ramp:
     def __call__(self, step: float) -> float:
         if self.end_step == self.start_step:  # a step function (or a constant)
             return float(self.end_value if step >= self.end_step else self.start_value)
-        frac = min(max((step - self.start_step) / (self.end_step - self.start_step), 0.0), 1.0)
+        frac = (step - self.start_step) / (self.end_step - self.start_step)
+        if frac <= 0.0:  # clamped: exact endpoint values
+            return float(self.start_value)
+        if frac >= 1.0:
+            return float(self.end_value)
         return float(self.start_value + (self.end_value - self.start_value) * frac)
 
     def scaled(self, factor: float) -> "Ramp":
@@ -82,34 +82,16 @@ class Ramp:
 
 
 # ---------------------------------------------------------------- official values (per their own step axis)
-def official_t_min() -> Ramp:
-    """Stage 1: t_min 0.98 -> 0.02 over steps 0-8k of 15k."""
-    return Ramp(0, 0.98, 0.02, 8000)
-
-
-def official_t_max() -> Ramp:
-    """Stage 1: t_max 0.98 -> 0.50 over steps 0-8k of 15k."""
-    return Ramp(0, 0.98, 0.50, 8000)
-
-
-def official_lambda_reg() -> Ramp:
-    """Stage 1: lambda_reg 1e4 -> 10 over steps 0-8k of 15k (paper §3.2)."""
-    return Ramp(0, 1e4, 10.0, 8000)
-
-
-def official_stage2_t_min() -> Ramp:
-    """Stage 2 (global steps 15k-50k): t_min 0.98 -> 0.02 over 0-40k."""
-    return Ramp(0, 0.98, 0.02, 40_000)
-
-
-def official_stage2_t_max() -> Ramp:
-    """Stage 2 (global steps 15k-50k): t_max 0.98 -> 0.50 over 0-40k."""
-    return Ramp(0, 0.98, 0.50, 40_000)
-
-
-def official_stage2_lambda_reg() -> Ramp:
-    """Stage 2 (global steps 15k-50k): lambda_reg 1000 -> 10 over 15k-30k."""
-    return Ramp(15_000, 1000.0, 10.0, 30_000)
+OFFICIAL_STAGE1 = {  # stage 1, steps 0-15k
+    "t_min": Ramp(0, 0.98, 0.02, 8000),
+    "t_max": Ramp(0, 0.98, 0.50, 8000),
+    "lambda_reg": Ramp(0, 1e4, 10.0, 8000),  # paper §3.2: "lambda_reg = 10^4 ... gradually reduce to 10"
+}
+OFFICIAL_STAGE2 = {  # stage 2, global steps 15k-50k (the t ramps restart their 0-40k axis at global step 0)
+    "t_min": Ramp(0, 0.98, 0.02, 40_000),
+    "t_max": Ramp(0, 0.98, 0.50, 40_000),
+    "lambda_reg": Ramp(15_000, 1000.0, 10.0, 30_000),
+}
 
 
 @dataclass(frozen=True)
@@ -143,14 +125,15 @@ class CurriculumSchedules:
         """1 for steps in [0, stage1_steps), else 2."""
         return 1 if step < self.stage1_steps else 2
 
+    def _value(self, name: str, step: int) -> float:
+        if self.stage(step) == 1:
+            return self._stage1(OFFICIAL_STAGE1[name])(step)
+        return self._stage2(OFFICIAL_STAGE2[name])(step)
+
     def t_range(self, step: int) -> tuple[float, float]:
         """``(t_min, t_max)`` as fractions of the diffusion steps T at training step ``step``."""
-        if self.stage(step) == 1:
-            return self._stage1(official_t_min())(step), self._stage1(official_t_max())(step)
-        return self._stage2(official_stage2_t_min())(step), self._stage2(official_stage2_t_max())(step)
+        return self._value("t_min", step), self._value("t_max", step)
 
     def lambda_reg(self, step: int) -> float:
         """Weight of the mask loss in Eq. (3) at training step ``step``."""
-        if self.stage(step) == 1:
-            return self._stage1(official_lambda_reg())(step)
-        return self._stage2(official_stage2_lambda_reg())(step)
+        return self._value("lambda_reg", step)

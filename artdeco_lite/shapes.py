@@ -21,6 +21,7 @@ import numpy as np
 __all__ = ["CATEGORIES", "make_shape", "shape_info", "simple_shape", "knob_space"]
 
 CATEGORIES = ("chair", "table", "animal", "building", "cake")
+_TOP = 0.92   # highest z (grid fraction) a part may reach: the top layer stays free at k = 16
 
 # Per category: structural knob -> (canonical value, values drawn for "complex", OOD examples),
 # proportion knob -> (low, high, value used by simple_shape). Proportions are fractions of the grid.
@@ -166,7 +167,7 @@ def _chair(cv, p):
         else:
             _star_base(cv, 0.5, 0.5, min(w, d) * 0.45, t)
     top = sh + st + p["back_height"] * (1.35 if p["backrest"] == "tall" else 1.0)
-    by, zb = (y[1] - t, y[1]), (sh + st, min(top, 0.98))
+    by, zb = (y[1] - t, y[1]), (sh + st, min(top, _TOP))
     if p["backrest"] in ("solid", "tall"):
         cv.box(x, by, zb)
     elif p["backrest"] == "slats":
@@ -222,7 +223,7 @@ def _animal(cv, p):
     heads = p["heads"]
     for j, hy in enumerate(np.linspace(0.5 - W * 0.45, 0.5 + W * 0.45, heads) if heads > 1 else [0.5]):
         rise = 0.22 if p["neck"] == "long" else 0.06
-        hx, hz = x0 - hs * 0.2, min(zc + H / 2 + rise, 0.95 - hs / 2)
+        hx, hz = x0 - hs * 0.2, min(zc + H / 2 + rise, _TOP - hs / 2)
         for s in np.linspace(0.0, 1.0, 6):                        # neck: a chain of boxes body -> head
             nx, nz = x0 + 0.04 + s * (hx - x0 - 0.04), zc + s * (hz - zc)
             cv.box((nx - t, nx + t), (hy - t, hy + t), (nz - t, nz + t))
@@ -237,15 +238,16 @@ def _animal(cv, p):
 
 def _building(cv, p):
     w, d, h = p["width"], p["depth"], p["height"]
-    zt = 0.0
-    for i in range(p["tiers"]):                                   # stacked, shrinking blocks
+    zt, n = 0.0, p["tiers"]
+    fit = min(1.0, 0.72 / (h * (1 + 0.45 * (n - 1))))            # all tiers fit below 0.72 of the grid
+    for i in range(n):                                            # stacked, shrinking blocks
         s = 0.75 ** i
-        th = h if i == 0 else h * 0.45
+        th = (h if i == 0 else h * 0.45) * fit
         x, y = (0.5 - w * s / 2, 0.5 + w * s / 2), (0.5 - d * s / 2, 0.5 + d * s / 2)
         cv.box(x, y, (zt, zt + th))
         zt += th
     rs, roof = w * s / 2, p["roof"]
-    rh = min(0.95 - zt, h * 0.5)
+    rh = min(_TOP - zt, h * 0.5)
     if roof == "gable":
         for j in range(8):
             f = 1 - j / 8
@@ -255,27 +257,27 @@ def _building(cv, p):
     elif roof == "dome":
         cv.ellipsoid((0.5, 0.5, zt), (min(rs, d * s / 2) * 0.9,) * 2 + (rh,))
     if p["spire"]:
-        cv.cone(0.5, 0.5, 0.06, (zt, 0.98))
+        cv.cone(0.5, 0.5, 0.06, (zt, _TOP))
     r = p["tower_radius"]
     corners = [(0.5 - w / 2, 0.5 - d / 2), (0.5 + w / 2, 0.5 + d / 2), (0.5 + w / 2, 0.5 - d / 2), (0.5 - w / 2, 0.5 + d / 2)]
     n_t = p["towers"]
     pts = corners[:n_t] if n_t <= 4 else corners + [(0.5, 0.5 - d / 2), (0.5, 0.5 + d / 2)][: n_t - 4]
     tz = min(h * p["tower_height"], 0.8)
     for cx, cy in pts:
-        cx, cy = np.clip(cx, r, 1 - r), np.clip(cy, r, 1 - r)
+        cx, cy = np.clip(cx, r + 0.07, 0.93 - r), np.clip(cy, r + 0.07, 0.93 - r)   # keep a free border
         cv.cylinder(cx, cy, r, (0.0, tz))
-        cv.cone(cx, cy, r * 1.2, (tz, min(tz + 0.15, 0.98)))
+        cv.cone(cx, cy, r * 1.2, (tz, min(tz + 0.15, _TOP)))
     n_a = p["arches"]                                             # arched passages through the first tier
-    aw, ah = w / (2 * n_a + 1), h * 0.6
+    aw, ah = w / (2 * n_a + 1), h * fit * 0.6
     for i in range(n_a):
         ax0 = 0.5 - w / 2 + aw * (2 * i + 1)
         cv.box((ax0, ax0 + aw), (0.0, 1.0), (0.0, ah - aw / 2), value=False)
-        top = ((cv.X - ax0 - aw / 2) ** 2 + (cv.Z - ah + aw / 2) ** 2 <= (aw / 2) ** 2) & (cv.Z < h)
+        top = ((cv.X - ax0 - aw / 2) ** 2 + (cv.Z - ah + aw / 2) ** 2 <= (aw / 2) ** 2) & (cv.Z < h * fit)
         cv.v[top & (np.abs(cv.Y - 0.5) < d / 2 + 0.01)] = False
 
 
 def _cake(cv, p):
-    r, th, z = p["radius"], p["tier_height"], 0.0
+    r, th, z = p["radius"], min(p["tier_height"], 0.78 / p["tiers"]), 0.0   # tiers fit below 0.78
     for i in range(p["tiers"]):
         ri = r * p["shrink"] ** i
         if p["square"]:
@@ -290,7 +292,7 @@ def _cake(cv, p):
     rc = ri * 0.6
     for a in np.linspace(0, 2 * np.pi, n_c, endpoint=False) + np.pi:
         cx, cy = 0.5 + rc * np.sin(a), 0.5 - rc * np.cos(a)
-        cv.box((cx - 0.5 / cv.k, cx + 0.5 / cv.k), (cy - 0.5 / cv.k, cy + 0.5 / cv.k), (z, min(z + 0.12, 0.99)))
+        cv.box((cx - 0.5 / cv.k, cx + 0.5 / cv.k), (cy - 0.5 / cv.k, cy + 0.5 / cv.k), (z, min(z + 0.12, _TOP)))
 
 
 _BUILDERS = {"chair": _chair, "table": _table, "animal": _animal, "building": _building, "cake": _cake}

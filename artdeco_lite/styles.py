@@ -113,8 +113,8 @@ def _value_noise(K: int, cell: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def _keep_every_coarse_voxel(detail: np.ndarray, occ: np.ndarray, factor: int) -> np.ndarray:
-    """Restore a coarse voxel's fine block (eroded by nothing) if carving emptied it (never in practice
-    for blocks inside a part; guards isolated single voxels)."""
+    """Restore the whole fine block of a coarse voxel that carving emptied (a guard: carving keeps >= 2
+    voxels of every 4-voxel-thick part, so this only triggers on unusual thin configurations)."""
     k = occ.shape[0] // factor
     blocks = detail.reshape(k, factor, k, factor, k, factor).any(axis=(1, 3, 5))
     lost = upsample_nearest(~blocks, factor) & occ

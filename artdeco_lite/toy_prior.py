@@ -1,7 +1,7 @@
 """The "toy MVDream": a small multi-view, text- and camera-conditioned epsilon-prediction diffusion model.
 
 Real MVDream (Shi et al. 2023; the guidance of paper §3.2) is a 1.3B-parameter latent model that cannot be
-downloaded or run on a laptop CPU. This module is a ~2M-parameter *pixel-space* stand-in, trained on the toy
+downloaded or run on a laptop CPU. This module is a ~1.4M-parameter *pixel-space* stand-in, trained on the toy
 world (:mod:`artdeco_lite.toyworld`) by ``scripts/train_toy_prior.py``, that keeps the three ingredients SDS
 relies on:
 
@@ -14,15 +14,16 @@ relies on:
   (MVDream's "3D self-attention": ``(B*V, C, 8, 8) -> (B, V*64, C)``). ``num_views=1`` gives the
   single-view prior of the "Ours + SD" ablation (paper Fig. "single-view vs. multi-view").
 
-UNet layout (``channels = (32, 64, 96)``, ~1.5M parameters)::
+UNet layout (``channels = (32, 64, 96)``, 1.39M parameters)::
 
-    3x32x32 -> conv -> Res(32) @32 -> down -> Res(64) @16 -> down -> Res(128)+Attn @8
-            -> mid: Res(128)+Attn+Res(128) @8
-            -> Res(128)+Attn @8 -> up -> Res(64) @16 -> up -> Res(32) @32 -> conv -> eps (3x32x32)
+    3x32x32 -> conv -> Res(32) @32 -> down -> Res(64) @16 -> down -> Res(96) @8
+            -> mid: Res(96) + Attn + Res(96) @8
+            -> [cat skip] Res(96) + Attn @8 -> up, [cat skip], 1x1 fuse -> Res(64) @16
+            -> up, [cat skip], 1x1 fuse -> Res(32) @32 -> conv -> eps (3x32x32)
 
 Each residual block is FiLM-modulated (scale/shift) by ``emb = time + prompt + camera``.
 Departures from MVDream: pixel space (no VAE), 32x32 instead of 256x256, our own tiny text encoder
-instead of OpenCLIP, one attention resolution.
+instead of OpenCLIP, attention only at 8x8 (two blocks), FiLM instead of additive time conditioning.
 """
 from __future__ import annotations
 
@@ -201,11 +202,13 @@ class ToyMVUNet(nn.Module):
         self.stem = nn.Conv2d(3, c0, 3, padding=1)
         self.enc0, self.down0 = ResBlock(c0, c0, e, g), nn.Conv2d(c0, c0, 3, stride=2, padding=1)
         self.enc1, self.down1 = ResBlock(c0, c1, e, g), nn.Conv2d(c1, c1, 3, stride=2, padding=1)
-        self.enc2, self.attn_enc = ResBlock(c1, c2, e, g), attn()
+        self.enc2 = ResBlock(c1, c2, e, g)
         self.mid1, self.attn_mid, self.mid2 = ResBlock(c2, c2, e, g), attn(), ResBlock(c2, c2, e, g)
         self.dec2, self.attn_dec = ResBlock(2 * c2, c2, e, g), attn()
-        self.dec1 = ResBlock(c2 + c1, c1, e, g)
-        self.dec0 = ResBlock(c1 + c0, c0, e, g)
+        # skip connections: concatenate, then a cheap 1x1 fuse to the level's width (the 3x3 convs at 32x32
+        # on concatenated channels would cost ~40% of the forward)
+        self.fuse1, self.dec1 = nn.Conv2d(c2 + c1, c1, 1), ResBlock(c1, c1, e, g)
+        self.fuse0, self.dec0 = nn.Conv2d(c1 + c0, c0, 1), ResBlock(c0, c0, e, g)
         self.out = nn.Sequential(nn.GroupNorm(g, c0), nn.SiLU(), nn.Conv2d(c0, 3, 3, padding=1))
         nn.init.zeros_(self.out[-1].weight)
         nn.init.zeros_(self.out[-1].bias)
@@ -230,11 +233,12 @@ class ToyMVUNet(nn.Module):
             emb = emb + self.cam_mlp(cam)
         h0 = self.enc0(self.stem(x), emb)  # (N, c0, 32, 32)
         h1 = self.enc1(self.down0(h0), emb)  # (N, c1, 16, 16)
-        h2 = self.attn_enc(self.enc2(self.down1(h1), emb), ctx, keep)  # (N, c2, 8, 8)
+        h2 = self.enc2(self.down1(h1), emb)  # (N, c2, 8, 8)
         h = self.mid2(self.attn_mid(self.mid1(h2, emb), ctx, keep), emb)
         h = self.attn_dec(self.dec2(torch.cat([h, h2], 1), emb), ctx, keep)
-        h = self.dec1(torch.cat([F.interpolate(h, scale_factor=2.0, mode="nearest"), h1], 1), emb)
-        h = self.dec0(torch.cat([F.interpolate(h, scale_factor=2.0, mode="nearest"), h0], 1), emb)
+        up = lambda z: F.interpolate(z, scale_factor=2.0, mode="nearest")
+        h = self.dec1(self.fuse1(torch.cat([up(h), h1], 1)), emb)  # (N, c1, 16, 16)
+        h = self.dec0(self.fuse0(torch.cat([up(h), h0], 1)), emb)  # (N, c0, 32, 32)
         return self.out(h).contiguous()
 
 

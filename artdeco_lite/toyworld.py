@@ -7,7 +7,7 @@ augmented by a random rotation about z and a mirror), detailed in one style (:mo
 rendered with the project renderer (:func:`artdeco_lite.render.render`, no shading, like the official
 albedo-only renders) from one random camera group (:func:`artdeco_lite.cameras.sample_camera_group`) at
 ``render_res`` and area-downsampled to ``size`` (anti-aliasing; ``Guidance.encode_images`` does the same),
-on one random uniform background colour per view.
+on white (half the groups, like the trainer's renders) or on one random uniform colour per view.
 
 This module also re-exports the styles and the prompt/tokenizer API, so ``artdeco_lite.toyworld`` is the
 one import for everything about the toy world.
@@ -36,19 +36,23 @@ __all__ = ["STYLES", "STYLE_INFO", "GEOMETRY_STYLES", "apply_style", "style_pale
            "style_swatches"]
 
 DEFAULT_DIR = "outputs/toyworld"
+_ARRAYS = ("images", "opacity", "c2w", "fovy", "prompts", "styles", "categories")  # stored as-is (coarse: packed)
 
 
 @dataclass
 class ToyWorldConfig:
-    groups_per_prompt: int = 40  # camera groups per prompt (48 prompts; furniture prompts reuse chair/table renders)
+    groups_per_prompt: int = 60  # camera groups per prompt (48 prompts; furniture prompts reuse chair/table renders)
     k: int = 16  # coarse resolution (toy config)
     factor: int = 4  # styles detail k^3 -> (factor k)^3 = 64^3
     size: int = 32  # stored image side (the toy prior's resolution)
-    render_res: int = 64  # render side before area downsampling to `size`
+    render_res: int = 48  # render side before area downsampling to `size` (48 ~ 64 visually, half the cost)
     n_samples: int = 64  # ray samples across the [-1, 1]^3 box (~1 per fine voxel at 64^3)
     split: str = "train"  # coarse-shape split: "train" (prior / judge training) or "test" (held out)
     seed: int = 0  # seeds shape choice, augmentation, style phases, cameras and backgrounds
+    white_background_p: float = 0.5  # share of groups on white (like the trainer); others: random colour per view
     camera: dict = field(default_factory=dict)  # extra kwargs for sample_camera_group (default = official)
+    styles: tuple = STYLES  # subset of styles to render (default: all)
+    categories: tuple = CATEGORIES  # subset of categories to render (default: all)
 
 
 @dataclass
@@ -115,7 +119,8 @@ def _coarse_pool(category: str, k: int, split: str) -> np.ndarray:
 
 
 def make_toy_world(cfg: ToyWorldConfig = ToyWorldConfig(), progress: bool = False) -> ToyWorld:
-    """Render the toy world: ``groups_per_prompt`` groups for each of the 48 prompts of :func:`all_prompts`.
+    """Render the toy world: ``groups_per_prompt`` groups for each of the 48 prompts of :func:`all_prompts`
+    (or of the ``cfg.styles`` x ``cfg.categories`` subset).
 
     Style x category prompts get freshly rendered groups; each "a {style} piece of furniture" prompt reuses
     ``groups_per_prompt`` of that style's chair and table groups (half each), relabelled.
@@ -124,10 +129,13 @@ def make_toy_world(cfg: ToyWorldConfig = ToyWorldConfig(), progress: bool = Fals
         raise ValueError(f"groups_per_prompt must be >= 2; got {cfg.groups_per_prompt}")
     rng = np.random.default_rng([cfg.seed, 0 if cfg.split == "train" else 1])
     gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
-    pools = {c: _coarse_pool(c, cfg.k, cfg.split) for c in CATEGORIES}
+    bad = [s for s in cfg.styles if s not in STYLES] + [c for c in cfg.categories if c not in CATEGORIES]
+    if bad or not cfg.styles or not cfg.categories:
+        raise ValueError(f"styles/categories must be non-empty subsets of {STYLES} / {CATEGORIES}; bad: {bad}")
+    pools = {c: _coarse_pool(c, cfg.k, cfg.split) for c in cfg.categories}
     rec = {n: [] for n in ("images", "opacity", "c2w", "fovy", "prompts", "styles", "categories", "coarse")}
     t0 = time.time()
-    combos = [(s, c) for s in STYLES for c in CATEGORIES]
+    combos = [(s, c) for s in cfg.styles for c in cfg.categories]
     it = combos
     if progress:
         from tqdm.auto import tqdm
@@ -137,7 +145,9 @@ def make_toy_world(cfg: ToyWorldConfig = ToyWorldConfig(), progress: bool = Fals
             v = augment_coarse(pools[cat][rng.integers(len(pools[cat]))], rng)
             dens, alb = apply_style(style, v, cfg.factor, seed=int(rng.integers(2**31)))
             cams = sample_camera_group(gen, n_views=4, **cfg.camera)
-            rgb, alpha = render_styled(dens, alb, cams, gen, cfg.size, cfg.render_res, cfg.n_samples)
+            white = float(torch.rand((), generator=gen)) < cfg.white_background_p
+            bg = torch.ones(3) if white else torch.rand(4, 3, generator=gen)
+            rgb, alpha = render_styled(dens, alb, cams, gen, cfg.size, cfg.render_res, cfg.n_samples, bg)
             rec["images"].append((rgb.permute(0, 2, 3, 1).numpy() * 255 + 0.5).astype(np.uint8))
             rec["opacity"].append((alpha[:, 0].numpy() * 255 + 0.5).astype(np.uint8))
             rec["c2w"].append(cams.c2w.numpy().astype(np.float32))
@@ -149,7 +159,9 @@ def make_toy_world(cfg: ToyWorldConfig = ToyWorldConfig(), progress: bool = Fals
     # cross-category prompts: relabel a random half-chair / half-table subset of the style's groups
     base = {n: list(a) for n, a in rec.items()}
     for group, members in CATEGORY_GROUPS.items():
-        for style in STYLES:
+        if not set(members) <= set(cfg.categories):
+            continue
+        for style in cfg.styles:
             picks = []
             for j, cat in enumerate(members):
                 n_take = cfg.groups_per_prompt // len(members) + (j < cfg.groups_per_prompt % len(members))
@@ -161,17 +173,14 @@ def make_toy_world(cfg: ToyWorldConfig = ToyWorldConfig(), progress: bool = Fals
                 rec["prompts"][-1] = make_prompt(style, group)
     meta = dict(config=asdict(cfg), seconds=round(time.time() - t0, 1), groups=len(rec["images"]),
                 rendered_groups=len(combos) * cfg.groups_per_prompt)
-    return ToyWorld(images=np.stack(rec["images"]), opacity=np.stack(rec["opacity"]), c2w=np.stack(rec["c2w"]), fovy=np.stack(rec["fovy"]),
-                    prompts=np.array(rec["prompts"]), styles=np.array(rec["styles"]),
-                    categories=np.array(rec["categories"]), coarse=np.stack(rec["coarse"]), meta=meta)
+    return ToyWorld(**{n: np.stack(rec[n]) for n in _ARRAYS + ("coarse",)}, meta=meta)
 
 
 def save_toy_world(world: ToyWorld, path) -> Path:
     """Write ``world`` to an ``.npz`` file (coarse grids bit-packed). Returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, images=world.images, opacity=world.opacity, c2w=world.c2w, fovy=world.fovy, prompts=world.prompts,
-                        styles=world.styles, categories=world.categories,
+    np.savez_compressed(path, **{n: getattr(world, n) for n in _ARRAYS},
                         coarse=np.packbits(world.coarse.reshape(len(world), -1), axis=1),
                         k=np.int64(world.coarse.shape[-1]), meta=json.dumps(world.meta))
     return path
@@ -183,17 +192,19 @@ def load_toy_world(path=DEFAULT_DIR, split: str = "train") -> ToyWorld:
     ``path`` is an ``.npz`` file, or the output directory (then ``{path}/{split}.npz`` is read;
     ``split`` is "train" or "heldout").
     """
+    if split not in ("train", "heldout"):
+        raise ValueError(f"split must be 'train' or 'heldout'; got {split!r}")
     p = Path(path)
-    if p.is_dir():
+    out_dir = p.parent if p.suffix == ".npz" else p
+    if p.suffix != ".npz":
         p = p / f"{split}.npz"
     if not p.exists():
         raise FileNotFoundError(f"no toy world at {p}; generate it with "
-                                f"`python scripts/make_toy_world.py --out {Path(path) if Path(path).is_dir() else p.parent}`")
+                                f"`python scripts/make_toy_world.py --seed 0 --out {out_dir}`")
     z = np.load(p, allow_pickle=False)
     k = int(z["k"])
     coarse = np.unpackbits(z["coarse"], axis=1, count=k**3).reshape(-1, k, k, k).astype(bool)
-    return ToyWorld(images=z["images"], opacity=z["opacity"], c2w=z["c2w"], fovy=z["fovy"], prompts=z["prompts"], styles=z["styles"],
-                    categories=z["categories"], coarse=coarse, meta=json.loads(str(z["meta"])))
+    return ToyWorld(**{n: z[n] for n in _ARRAYS}, coarse=coarse, meta=json.loads(str(z["meta"])))
 
 
 def style_swatches(coarse=None, factor: int = 4, size: int = 64, seed: int = 0, elevation: float = 20.0,

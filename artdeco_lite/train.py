@@ -1,6 +1,6 @@
 """Training a detailizer with SDS + the mask loss and the two-stage curriculum (paper §3.2-3.4).
 
-One training step (:func:`render_losses` does steps 2-5; the per-shape baseline reuses it)::
+One training step (:func:`render_losses` does steps 3-5; the per-shape baseline reuses it)::
 
     1. pick a coarse shape v: stage 1 -> the category's one simple shape; stage 2 -> a random training shape
     2. v_d, v_a = Detailizer(v)                            (§3.1, density masked by v_m)
@@ -9,7 +9,8 @@ One training step (:func:`render_losses` does steps 2-5; the per-shape baseline 
     5. L = L_SDS(x; prompt, c, t) + lambda_reg(step) * mean((m - m_hat)^2)      Eq. (1)-(3)
     6. AdamW step
 
-Deliberate departures from the official code, for a laptop CPU (see also :class:`TrainConfig`):
+Deliberate departures from the official code, for a laptop CPU (see also :class:`TrainConfig`, in
+:mod:`artdeco_lite.train_config`):
 a fixed 64^2 render (official: 64^2 -> 128^2 -> 256^2), one camera group per step (official: batch 8 = 2 groups),
 a white background instead of the official view-direction MLP (the random-colour half is the same), both stages
 in one call with one optimiser (the official code runs two jobs; its stage 2 cannot run as published because
@@ -19,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
@@ -27,108 +27,18 @@ import numpy as np
 import torch
 
 from .cameras import sample_camera_groups
-from .checkpointing import atomic_torch_save, capture_rng_state, load_checkpoint, restore_rng_state
+from .checkpointing import atomic_torch_save, check_resumable, load_checkpoint, restore_rng_state, training_state
 from .guidance import Guidance
-from .losses import SDS_FORMS, WEIGHTINGS, mask_loss, sds_loss, total_loss
+from .losses import mask_loss, sds_loss, total_loss
 from .networks import Detailizer, DetailizerConfig
 from .render import render, render_coarse_opacity
 from .schedules import CurriculumSchedules
 from .shapes import simple_shape
-from .voxels import DILATE_MODES, upsample_nearest_t, validate_voxels
+from .train_config import TrainConfig
+from .voxels import upsample_nearest_t, validate_voxels
 
-__all__ = ["TrainConfig", "TrainResult", "train_detailizer", "render_losses", "coarse_target", "save_preview"]
-
-MASK_TARGETS = ("coarse", "structure_mask")
-
-
-@dataclass
-class TrainConfig:
-    """Everything a training run depends on (the checkpoint stores it; resuming checks it)."""
-
-    prompt: str = "a wooden chair"  # text prompt y (the toy prior knows a small vocabulary)
-    category: str = "chair"  # shape category of the coarse training set (paper §3.3)
-    categories: tuple[str, ...] | None = None  # several categories, one style (paper Fig. 1 "furniture"); overrides
-    k: int = 16  # coarse resolution (paper: 32)
-    factor: int = 4  # K / k (paper: 128 / 32); fixed by the network
-    width: int = 8  # detailizer width w (paper: 64)
-    mask_dilate: str = "coarse"  # structure mask v_m: paper "coarse"; official "fine" (stage 1) / "none" (stage 2)
-    steps: int = 300  # total steps of both stages (official 50k); 300 ~ 8-9 min on a 2-core CPU (toy config)
-    stage1_fraction: float = 0.3  # stage-1 share of the steps (official 15k of 50k)
-    one_stage: bool = False  # ablation (paper Fig. 9): train on the whole set from step 0
-    render_size: int = 64  # H = W of the renders (official 64 -> 128 -> 256); encode_images resizes to the prior's
-    n_samples: int = 64  # samples per ray through the [-1,1]^3 box (~1 per fine voxel at K=64)
-    n_groups: int = 1  # camera groups of num_views views per step (official batch 8 = 2 groups of 4)
-    lr: float = 1e-3  # AdamW lr. DEPARTURE: official 1e-4 (50k steps); 1e-3 for a ~300-step toy run
-    betas: tuple[float, float] = (0.9, 0.99)  # AdamW betas (official)
-    eps: float = 1e-15  # AdamW eps (official)
-    weight_decay: float = 0.01  # AdamW weight decay (torch default, as threestudio leaves it)
-    guidance_scale: float = 50.0  # CFG scale s (official MVDream: 50)
-    sds_form: str = "x0"  # "x0" (Eq. (1), official) or "eps" (classic SDS)
-    weighting: str = "sds"  # w(t) of the eps form: "sds", "uniform", "fantasia3d", "sigma_over_alpha"
-    recon_std_rescale: float = 0.5  # x0 form: blend of the std-rescaled x0_hat (official 0.5)
-    mask_target: str = "coarse"  # m_hat from the coarse voxels (paper) or the dilated structure mask (official)
-    random_background_p: float = 0.5  # probability of one random background colour per step, else white
-    seed: int = 0  # seeds the run's generator (cameras, shapes, jitter, t, noise) and the network init
-    device: str = "cpu"  # "cpu" or "cuda[:i]"
-    bf16: bool = False  # bf16 autocast for the CNN forward/backward (fp32 render and losses)
-    preview_every: int = 0  # write out_dir/preview_XXXXXX.png every N steps (0: only at the end)
-    checkpoint_every: int = 50  # write out_dir/checkpoint.pt every N steps (0: only at the end)
-    out_dir: str | None = None  # previews, checkpoint.pt, detailizer.pt; None: write nothing (no resume)
-
-    def __post_init__(self) -> None:
-        def bad(name, why):
-            raise ValueError(f"TrainConfig.{name} {why}; got {getattr(self, name)!r}")
-
-        for name in ("k", "steps", "render_size", "n_samples", "n_groups", "width"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or int(v) != v or v < 1:
-                bad(name, "must be a positive integer")
-        if self.k < 4:
-            bad("k", "must be >= 4")
-        if self.factor != 4:
-            bad("factor", "is fixed to 4 by the network (two x2 transposed convs)")
-        if self.render_size < 8:
-            bad("render_size", "must be >= 8 pixels")
-        if not 0.0 <= self.stage1_fraction <= 1.0:
-            bad("stage1_fraction", "must lie in [0, 1]")
-        if not self.lr > 0 or not self.eps > 0 or not self.weight_decay >= 0:
-            raise ValueError(f"lr and eps must be > 0 and weight_decay >= 0; got {self.lr}, {self.eps}, "
-                             f"{self.weight_decay}")
-        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
-            bad("betas", "must be two numbers in [0, 1)")
-        if not self.guidance_scale >= 0:
-            bad("guidance_scale", "must be >= 0")
-        for name, allowed in (("sds_form", SDS_FORMS), ("weighting", WEIGHTINGS), ("mask_target", MASK_TARGETS),
-                              ("mask_dilate", DILATE_MODES)):
-            if getattr(self, name) not in allowed:
-                bad(name, f"must be one of {allowed}")
-        if not 0.0 <= self.recon_std_rescale <= 1.0:
-            bad("recon_std_rescale", "must lie in [0, 1]")
-        if not 0.0 <= self.random_background_p <= 1.0:
-            bad("random_background_p", "must lie in [0, 1]")
-        if not (self.device == "cpu" or str(self.device).startswith("cuda")):
-            bad("device", 'must be "cpu" or "cuda[:i]"')
-        if str(self.device).startswith("cuda") and not torch.cuda.is_available():
-            bad("device", "asks for CUDA but torch.cuda.is_available() is False")
-        for name in ("preview_every", "checkpoint_every"):
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
-                bad(name, "must be a non-negative integer")
-        if not isinstance(self.prompt, str):
-            bad("prompt", "must be a string")
-        if self.categories is not None:
-            self.categories = tuple(self.categories)
-            if not self.categories:
-                bad("categories", "must name at least one category (or be None)")
-
-    @property
-    def stage1_steps(self) -> int:
-        """Steps of stage 1 (0 with ``one_stage``)."""
-        return 0 if self.one_stage else int(round(self.stage1_fraction * self.steps))
-
-    @property
-    def category_list(self) -> tuple[str, ...]:
-        return self.categories if self.categories is not None else (self.category,)
-
+__all__ = ["TrainConfig", "TrainResult", "train_detailizer", "render_losses", "coarse_target", "save_preview",
+           "use_bf16_for"]
 
 class TrainResult(NamedTuple):
     """``detailizer, history = train_detailizer(...)``; also ``result.detailizer``."""
@@ -166,8 +76,8 @@ def render_losses(density, albedo, occupancy, target, guidance: Guidance, cond, 
                    recon_std_rescale=cfg.recon_std_rescale)
     reg = mask_loss(out.opacity, m_hat)
     loss = total_loss(sds.loss, reg, lam)
-    info = {"step": step, "stage": sched.stage(step), "loss": float(loss), "sds": float(sds.loss),
-            "reg": float(reg), "lambda_reg": lam, "t_min": t_min, "t_max": t_max, "t": sds.t.tolist(),
+    info = {"step": step, "stage": sched.stage(step), "loss": float(loss.detach()), "sds": float(sds.loss.detach()),
+            "reg": float(reg.detach()), "lambda_reg": lam, "t_min": t_min, "t_max": t_max, "t": sds.t.tolist(),
             "grad_norm": sds.grad_norm}
     return loss, info, out.rgb.detach(), out.opacity.detach(), m_hat
 
@@ -193,6 +103,17 @@ def save_preview(path, rgb: torch.Tensor, opacity: torch.Tensor, coarse_opacity:
 
 
 # ----------------------------------------------------------------------------------------- the run
+def use_bf16_for(cfg: TrainConfig, device: torch.device) -> bool:
+    """Resolve ``cfg.bf16`` (None = auto: native bf16 on this CPU, or CUDA with bf16 support)."""
+    if cfg.bf16 is not None:
+        return bool(cfg.bf16)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    from .fastpath import choose_path, BF16_PATH
+
+    return choose_path(None) == BF16_PATH
+
+
 def _load_shapes(cfg: TrainConfig, shapes) -> torch.Tensor:
     """Stage-2 training set as (S, 1, k, k, k) float: ``shapes`` if given, else load_coarse_dataset per category."""
     if shapes is None:
@@ -209,24 +130,7 @@ def _load_shapes(cfg: TrainConfig, shapes) -> torch.Tensor:
     return torch.from_numpy(np.stack(arr).astype(np.float32))[:, None]
 
 
-def _run_state(cfg, model, opt, gen, step, history) -> dict:
-    return {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
-            "rng": capture_rng_state(gen), "history": history, "config": dataclasses.asdict(cfg)}
-
-
-RESUME_MAY_DIFFER = ("preview_every", "checkpoint_every", "out_dir")
-
-
-def _check_resumable(saved: dict, cfg: TrainConfig, path) -> None:
-    now = dataclasses.asdict(cfg)
-    diff = [k for k in now if k not in RESUME_MAY_DIFFER and _norm(saved.get(k)) != _norm(now[k])]
-    if diff:
-        raise ValueError(f"cannot resume from {path}: the config differs in {diff} "
-                         f"(saved {[saved.get(k) for k in diff]}, now {[now[k] for k in diff]})")
-
-
-def _norm(v):
-    return list(v) if isinstance(v, (tuple, list)) else v
+RESUME_MAY_DIFFER = ("preview_every", "checkpoint_every", "out_dir", "num_threads")  # not the maths
 
 
 def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resume: bool | str = False,
@@ -253,6 +157,17 @@ def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resum
     -------
     TrainResult(detailizer, history): history is one dict per step (losses, lambda_reg, t range, time).
     """
+    if config.num_threads is None:
+        return _train(config, guidance, shapes, resume, progress, stop_at)
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(config.num_threads))
+    try:
+        return _train(config, guidance, shapes, resume, progress, stop_at)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _train(config, guidance, shapes, resume, progress, stop_at) -> TrainResult:
     from tqdm.auto import tqdm
 
     cfg = config
@@ -261,12 +176,15 @@ def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resum
     sched = CurriculumSchedules(cfg.steps, cfg.stage1_steps)
     simple = torch.from_numpy(validate_voxels(simple_shape(cfg.category_list[0], cfg.k)).astype(np.float32))
     simple = simple[None, None]
-    train_set = _load_shapes(cfg, shapes) if sched.stage1_steps < cfg.steps else None
+    train_set = _load_shapes(cfg, shapes) if cfg.one_stage or sched.stage1_steps < cfg.steps else None
 
     guidance.to(device).eval().requires_grad_(False)
     cond = guidance.encode_prompt([cfg.prompt]).to(device)
     torch.manual_seed(cfg.seed)  # network init
     model = Detailizer(DetailizerConfig(width=cfg.width, factor=cfg.factor, mask_dilate=cfg.mask_dilate)).to(device)
+    use_bf16 = use_bf16_for(cfg, device)
+    layout = torch.channels_last_3d if use_bf16 and device.type == "cpu" else torch.contiguous_format
+    model.to(memory_format=layout)  # oneDNN's fast bf16 kernels want channels_last_3d
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
                             weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -276,7 +194,7 @@ def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resum
             raise ValueError("resume=True needs TrainConfig.out_dir (where checkpoint.pt lives) or a path")
         path = Path(resume) if not isinstance(resume, bool) else out_dir / "checkpoint.pt"
         ck = load_checkpoint(path)
-        _check_resumable(ck["config"], cfg, path)
+        check_resumable(ck["config"], dataclasses.asdict(cfg), path, RESUME_MAY_DIFFER)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         step, history = int(ck["step"]), list(ck["history"])
@@ -284,7 +202,8 @@ def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resum
 
     def write_checkpoint(s):
         if out_dir is not None:
-            atomic_torch_save(_run_state(cfg, model, opt, gen, s, history), out_dir / "checkpoint.pt")
+            atomic_torch_save(training_state(dataclasses.asdict(cfg), model, opt, gen, s, history),
+                              out_dir / "checkpoint.pt")
 
     last = min(cfg.steps, stop_at) if stop_at is not None else cfg.steps
     bar = tqdm(range(step, last), initial=step, total=cfg.steps, disable=not progress, desc="SDS", leave=True)
@@ -292,13 +211,13 @@ def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resum
     preview = None
     for s in bar:
         t0 = time.perf_counter()
-        if sched.stage(s) == 1:
+        if sched.stage(s) == 1 and not cfg.one_stage:  # stage 1: the one simple shape
             v, idx = simple, -1
         else:
             idx = int(torch.randint(train_set.shape[0], (), generator=gen))
             v = train_set[idx:idx + 1]
-        v = v.to(device)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+        v = v.to(device).contiguous(memory_format=layout)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
             fields = model(v)
         loss, info, rgb, op, m_hat = render_losses(fields.density.float(), fields.albedo.float(), fields.mask,
                                                    coarse_target(v, fields.mask, cfg), guidance, cond, cfg, sched,
@@ -317,7 +236,7 @@ def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resum
             write_checkpoint(s + 1)
     bar.close()
     write_checkpoint(last)
-    model.eval()
+    model.eval().to(memory_format=torch.contiguous_format)
     model.metadata.update(prompt=cfg.prompt, category=cfg.category_list[0], categories=list(cfg.category_list),
                           k=cfg.k, steps=last, seed=cfg.seed)
     if out_dir is not None:

@@ -337,9 +337,9 @@ class VoxelEditor:
                                  f"{int(self.voxels.sum())} coarse voxels")
 
     def _draw_coarse(self):
-        from .fieldviz import png_bytes, screenshot, voxels_plotter
+        from .fieldviz import png_bytes, screenshot, coarse_plotter
 
-        self.coarse_image.value = png_bytes(screenshot(voxels_plotter(self.voxels, highlight=self.box,
+        self.coarse_image.value = png_bytes(screenshot(coarse_plotter(self.voxels, highlight=self.box,
                                                                       window_size=self.view_size)))
 
     def _draw_detail(self):

@@ -15,11 +15,13 @@ import json
 import time
 from pathlib import Path
 
+import torch
+
 from artdeco_lite.toyworld import DEFAULT_DIR, ToyWorldConfig, make_toy_world, save_toy_world
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seed", type=int, default=0, help="master seed (held-out split uses seed + 1)")
     ap.add_argument("--out", default=DEFAULT_DIR, help="output directory")
     ap.add_argument("--groups-per-prompt", type=int, default=ToyWorldConfig.groups_per_prompt,
@@ -27,8 +29,11 @@ def main(argv=None) -> None:
     ap.add_argument("--heldout-groups-per-prompt", type=int, default=4, help="groups per prompt, held-out split")
     ap.add_argument("--size", type=int, default=ToyWorldConfig.size, help="stored image side")
     ap.add_argument("--render-res", type=int, default=ToyWorldConfig.render_res, help="render side before downsampling")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (1 is fastest on a shared 2-core machine; raise it on an idle laptop)")
     ap.add_argument("--splits", default="train,heldout", help="comma-separated subset of train,heldout")
     args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta_path = out / "meta.json"
@@ -36,8 +41,8 @@ def main(argv=None) -> None:
     for split in args.splits.split(","):
         if split not in ("train", "heldout"):
             raise SystemExit(f"unknown split {split!r}; use train and/or heldout")
-        cfg = ToyWorldConfig(groups_per_prompt=args.groups_per_prompt if split == "train" else args.heldout_groups_per_prompt,
-                             size=args.size, render_res=args.render_res,
+        n = args.groups_per_prompt if split == "train" else args.heldout_groups_per_prompt
+        cfg = ToyWorldConfig(groups_per_prompt=n, size=args.size, render_res=args.render_res,
                              split="train" if split == "train" else "test",
                              seed=args.seed if split == "train" else args.seed + 1)
         t0 = time.time()

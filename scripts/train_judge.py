@@ -54,7 +54,8 @@ def augment(fg, alpha, bg, gen, zoom=(0.7, 1.15), shift=0.1, white_p=0.3, random
     both = F.grid_sample(torch.cat([fg, alpha], 1), grid, align_corners=False, padding_mode="zeros")
     fg, alpha = both[:, :3], both[:, 3:]
     u = torch.rand(n, 1, generator=gen)
-    new_bg = torch.where(u < white_p, torch.ones(n, 3), torch.where(u < white_p + random_p, torch.rand(n, 3, generator=gen), bg))
+    rand_bg = torch.rand(n, 3, generator=gen)
+    new_bg = torch.where(u < white_p, torch.ones(n, 3), torch.where(u < white_p + random_p, rand_bg, bg))
     return (fg + (1 - alpha) * new_bg[..., None, None]).clamp(0, 1)
 
 
@@ -87,8 +88,8 @@ def main(argv=None):
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=1e-4)
     steps = args.epochs * math.ceil(len(fg) / args.batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=steps, pct_start=0.15)
-    print(f"training on {len(fg)} views ({len(train)} groups), {steps} steps, "
-          f"{sum(p.numel() for p in net.parameters())} parameters")
+    print(f"training on {len(fg)} single views (of {len(train)} groups, relabelled furniture groups dropped), "
+          f"{steps} steps, {sum(p.numel() for p in net.parameters())} parameters")
     t0 = time.time()
     for ep in range(args.epochs):
         net.train()
@@ -103,7 +104,7 @@ def main(argv=None):
             loss.backward()
             opt.step()
             sched.step()
-            tot += float(loss) * len(b)
+            tot += float(loss.detach()) * len(b)
         print(f"epoch {ep + 1}/{args.epochs}: loss {tot / len(fg):.3f} ({time.time() - t0:.0f} s)")
     seconds = time.time() - t0
     net.eval()

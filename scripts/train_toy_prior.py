@@ -1,14 +1,20 @@
 """Train the toy multi-view prior (artdeco_lite.toy_prior) on the toy world; ship its EMA weights.
 
     python scripts/make_toy_world.py --seed 0 --out outputs/toyworld          # once (done here if missing)
-    python scripts/train_toy_prior.py --seed 0 --steps 6000 --max-minutes 60   # -> data/toy_prior/toy_prior.pt
-    python scripts/train_toy_prior.py --seed 0 --steps 6000 --num-views 1      # single-view ablation prior
+    python scripts/train_toy_prior.py --seed 0 --steps 8000 --max-minutes 60   # -> data/toy_prior/toy_prior.pt
+    python scripts/train_toy_prior.py --seed 0 --steps 8000 --num-views 1      # single-view ablation prior
 
 Objective (DDPM, Ho et al. 2020; MVDream §3): ``|| eps - eps_theta(alpha_t x0 + sigma_t eps, t, y, c) ||^2``
 with one t per 4-view group (the views are denoised jointly), the prompt replaced by the null prompt with
-probability ``--p-uncond`` (classifier-free guidance), AdamW, linear warm-up then cosine decay, gradient
-clipping and an EMA of the weights (the EMA is what ships). No flips or other augmentation: the cameras are
-part of the condition, and a mirrored image would no longer match its camera.
+probability ``--p-uncond`` (classifier-free guidance), AdamW, linear warm-up then a constant learning rate
+(or ``--lr-schedule cosine``), gradient clipping and an EMA of the weights (the EMA is what ships). No flips
+or other augmentation: the cameras are part of the condition, and a mirrored image would no longer match its
+camera.
+
+Reproducibility: with the constant schedule a run is a *prefix* of any longer run with the same seed, so a
+run that ``--max-minutes`` stopped at step N is reproduced exactly by ``--steps N`` (same ``--threads``;
+the exported metadata records N). Threads: 1 is the default because a 2-thread run on a busy 2-core machine
+is up to 10x slower (OpenMP threads wait for each other); on an idle machine ``--threads 2`` is faster.
 
 A checkpoint (model, EMA, optimiser, step, RNG states) is written atomically every ``--ckpt-every`` steps and
 when ``--max-minutes`` runs out; ``--resume`` continues from it exactly (same thread count). At the end the
@@ -44,10 +50,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--ckpt", default=None, help="training checkpoint (default outputs/toy_prior/<out name>.ckpt)")
     ap.add_argument("--resume", action="store_true", help="continue from --ckpt")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--steps", type=int, default=6000, help="optimiser steps")
-    ap.add_argument("--batch-groups", type=int, default=8, help="groups per step (x num_views images)")
-    ap.add_argument("--lr", type=float, default=5e-4, help="peak learning rate")
-    ap.add_argument("--lr-schedule", choices=("cosine", "constant"), default="cosine")
+    ap.add_argument("--steps", type=int, default=8000, help="optimiser steps")
+    ap.add_argument("--batch-groups", type=int, default=None,
+                    help="groups per step (default 32 images: 8 groups of 4 views, or 32 single views)")
+    ap.add_argument("--lr", type=float, default=4e-4, help="peak learning rate")
+    ap.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
+                    help="after warm-up; cosine decays to 10%% at --steps")
     ap.add_argument("--warmup", type=int, default=200, help="linear warm-up steps")
     ap.add_argument("--weight-decay", type=float, default=0.01)
     ap.add_argument("--ema", type=float, default=0.999, help="EMA decay (with the 1+n / 10+n warm-up)")
@@ -55,10 +63,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--num-views", type=int, default=4, help="4 = multi-view prior, 1 = single-view ablation")
     ap.add_argument("--camera", choices=("auto", "on", "off"), default="auto",
                     help="camera conditioning; auto = on for multi-view, off for single-view (like SD)")
-    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (see the docstring)")
     ap.add_argument("--max-minutes", type=float, default=60.0, help="wall-clock budget; checkpoint and stop")
     ap.add_argument("--ckpt-every", type=int, default=200, help="checkpoint period (steps)")
     ap.add_argument("--no-progress", action="store_true", help="no tqdm bar (print every 100 steps)")
+    ap.add_argument("--no-samples", action="store_true", help="skip the sample-grid PNG at the end")
     return ap.parse_args(argv)
 
 
@@ -109,13 +118,15 @@ def train_step(model, ema, opt, batch, gen, p_uncond: float, ema_decay: float) -
     with torch.no_grad():
         for (name, p) in model.net.named_parameters():
             ema[name].lerp_(p.detach(), 1.0 - ema_decay)
-    return float(loss)
+    return loss.item()
 
 
 def main(argv=None) -> None:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     use_camera = args.num_views > 1 if args.camera == "auto" else args.camera == "on"
+    if args.batch_groups is None:
+        args.batch_groups = 32 // args.num_views
     default_out = DEFAULT_PRIOR_PATH if args.num_views > 1 else DEFAULT_PRIOR_PATH.with_name("toy_prior_1view.pt")
     out = Path(args.out) if args.out else default_out
     ckpt = Path(args.ckpt) if args.ckpt else ROOT / "outputs" / "toy_prior" / (out.stem + ".ckpt")
@@ -130,13 +141,13 @@ def main(argv=None) -> None:
     model.train()
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, betas=(0.9, 0.99), weight_decay=args.weight_decay)
     ema = {k: p.detach().clone() for k, p in model.net.named_parameters()}
-    step, history = 0, []
+    step, history, smooth = 0, [], None
     if args.resume:
         state = load_checkpoint(ckpt, required=("model", "ema", "optimizer", "step", "rng", "history", "config"))
         model.net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         ema = state["ema"]
-        step, history = state["step"], state["history"]
+        step, history, smooth = state["step"], state["history"], state.get("smooth")
         restore_rng_state(state["rng"], gen)
         print(f"[train_toy_prior] resumed {ckpt} at step {step}")
     n_params = sum(p.numel() for p in model.parameters())
@@ -145,9 +156,9 @@ def main(argv=None) -> None:
 
     def save_ckpt():
         atomic_torch_save({"model": model.net.state_dict(), "ema": ema, "optimizer": opt.state_dict(), "step": step,
-                           "rng": capture_rng_state(gen), "history": history, "config": vars(args)}, ckpt)
+                           "rng": capture_rng_state(gen), "history": history, "smooth": smooth, "config": vars(args)}, ckpt)
 
-    t_start, smooth = time.time(), None
+    t_start = time.time()
     bar = None
     if not args.no_progress:
         from tqdm.auto import tqdm
@@ -175,6 +186,8 @@ def main(argv=None) -> None:
             save_ckpt()
     if bar is not None:
         bar.close()
+    if smooth is not None and (not history or history[-1][0] != step):
+        history.append([step, round(smooth, 5)])
     save_ckpt()
     minutes = (time.time() - t_start) / 60
     if stopped_early:
@@ -192,6 +205,8 @@ def main(argv=None) -> None:
     out.with_name(out.stem + "_checksum.json").write_text(json.dumps(checksum, indent=2))
     print(f"[train_toy_prior] wrote {out} ({out.stat().st_size / 2**20:.2f} MB), step {step}, "
           f"loss {meta['final_loss']}, {minutes:.1f} min; checksum {checksum['mean']:.6f}")
+    if args.no_samples:
+        return
     try:
         write_sample_grid(final, ckpt.with_suffix(".samples.png"), gen_seed=args.seed)
     except Exception as exc:  # the figure is a convenience; never lose the weights over it

@@ -4,7 +4,7 @@ What it does (about a minute): start JupyterLab on 127.0.0.1 (free port, random 
 dirs) on a temporary copy of ``notebooks/08_interactive_modeling.ipynb`` (so the committed notebook and its
 stored outputs are never touched by JupyterLab's autosave), open it in the system Chromium through
 Playwright's Python API (``executable_path=/usr/bin/chromium``; never a Playwright browser download), run
-all cells from the menu, click the editor's "Add box" button, and check that the detailization counter /
+all cells from the menu, type a new seed into the editor's "seed" box, and check that the detailization counter /
 timing label and the detailed image changed and that no error output appeared. A screenshot is saved to
 ``outputs/browser_test.png``. The server is always terminated.
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import secrets
 import shutil
 import signal
@@ -169,9 +170,12 @@ def test_interactive_notebook_in_chromium(jupyterlab):
                                        ".some(e => e.textContent.startsWith('detailization #'))", timeout=30_000)
                 before = page.evaluate(_EDITOR_STATE)
                 t_run = time.monotonic() - t0
-                add = page.get_by_role("button", name="Add box")
-                add.scroll_into_view_if_needed()
-                add.click()
+                seed = (page.locator(".widget-inline-hbox")
+                        .filter(has=page.locator("label.widget-label", has_text=re.compile(r"^seed$")))
+                        .locator("input").first)
+                seed.scroll_into_view_if_needed()
+                seed.fill("5")  # a new start shape: exactly one detailization, new pictures
+                seed.press("Enter")
                 page.wait_for_function(f"() => ({_EDITOR_STATE})().label !== {json.dumps(before['label'])}",
                                        timeout=EDIT_TIMEOUT_S * 1000, polling=250)
                 page.wait_for_timeout(500)  # let the images arrive after the label
@@ -186,7 +190,7 @@ def test_interactive_notebook_in_chromium(jupyterlab):
           f"label before {before['label']!r}, after {after['label']!r}")
     n_before = int(before["label"].split("#")[1].split(":")[0])
     n_after = int(after["label"].split("#")[1].split(":")[0])
-    assert n_after == n_before + 1, f"one click should give one detailization: {before['label']} -> {after['label']}"
+    assert n_after == n_before + 1, f"one edit should give one detailization: {before['label']} -> {after['label']}"
     assert before["images"] and after["images"], "the editor's images were not found in the page"
     assert after["images"] != before["images"], "the editor's images did not change after the edit"
     assert not errors, f"error output in the notebook: {errors}"

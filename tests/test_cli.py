@@ -25,6 +25,7 @@ def work(tmp_path):
     np.save(tmp_path / "flat.npy", v[0])
     np.save(tmp_path / "half.npy", v * 0.5)
     np.save(tmp_path / "empty.npy", np.zeros((8, 8, 8), bool))
+    np.save(tmp_path / "huge.npy", np.ones((65, 65, 65), bool))
     nan = v.astype(np.float32)
     nan[0, 0, 0] = np.nan
     np.save(tmp_path / "nan.npy", nan)
@@ -56,6 +57,7 @@ BAD = {
     "empty": (["detailize", "{w}/empty.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}"], "empty"),
     "nan": (["detailize", "{w}/nan.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}"], "NaN"),
     "pickle": (["detailize", "{w}/objects.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}"], "readable .npy"),
+    "too large": (["detailize", "{w}/huge.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}"], "k <= 64"),
     "missing file": (["detailize", "{w}/nope.npy", "--detailizer", "{w}/solid.pt", "--out", "{o}"], "not found"),
     "unknown detailizer": (["detailize", "{w}/ok.npy", "--detailizer", "no_such", "--out", "{o}"],
                            "unknown detailizer 'no_such'"),
@@ -110,9 +112,26 @@ def test_list_info_and_evaluate(work, capsys, monkeypatch):
     assert rc == 0 and '"prompt": "a wooden chair"' in out
     rc, out, err = _run(capsys, ["evaluate", "--detailizer", "solid", "--n-shapes", "1", "--no-style"])
     assert rc == 0, err
-    header, rule, row = out.splitlines()[-3:]
+    lines = out.splitlines()
+    i = next(j for j, line in enumerate(lines) if line.startswith("detailizer"))
+    header, rule, row = lines[i:i + 3]
     assert header.split()[:5] == ["detailizer", "prompt", "shapes", "Strict-IoU", "Loose-IoU"]
     cells = row.split()
     assert cells[0] == "solid" and cells[-2] == "n/a"  # style skipped
     # The filled structure mask covers every coarse voxel: Loose-IoU is exactly 1.
     assert float(cells[-3]) == 1.0 and 0.0 < float(cells[-4]) < 1.0
+
+
+def test_demo_quick_falls_back_to_an_untrained_detailizer(work, capsys, monkeypatch):
+    from artdeco_lite import api, demo
+
+    monkeypatch.setattr(api, "CHECKPOINT_DIR", work / "no_checkpoints")
+    monkeypatch.setattr(demo, "live_training", lambda cfg: print("live run skipped in this test"))
+    rc, out, err = _run(capsys, ["demo", "--quick", "--out", work / "demo"])
+    assert rc == 0, err
+    assert "UNTRAINED" in out and "Strict-IoU" in out and "live run skipped" in out
+    row = next(line for line in out.splitlines() if line.startswith("untrained"))
+    assert float(row.split()[-3]) == 1.0  # Loose-IoU: the filled structure mask covers every coarse voxel
+    assert (work / "demo" / "sheet.png").stat().st_size > 0
+    meshes = list((work / "demo" / "meshes").glob("*.glb"))
+    assert len(meshes) == 1

@@ -1,4 +1,6 @@
 """Mesh export: marching cubes at the documented iso-level, world coordinates, colours, file formats, atomicity."""
+import os
+
 import numpy as np
 import pytest
 import trimesh
@@ -62,6 +64,9 @@ def test_export_formats_reload_with_colours(tmp_path, suffix):
     c = np.asarray(back.visual.vertex_colors)
     assert c.shape == (len(back.vertices), 4) and c[:, :3].std() > 0  # real, varying colours
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no temporary file left
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # normal permissions, not mkstemp's 0600
 
 
 def test_bad_suffix_and_empty_density_write_nothing(tmp_path):

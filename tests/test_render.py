@@ -38,9 +38,36 @@ def test_uniform_slab_transmits_exp_minus_sigma_L(skip_empty, stratified):
     assert 2.75 < out.depth.item() / out.opacity.item() < 3.25
 
 
-def test_opaque_cube_silhouette_matches_its_projected_corners():
-    from scipy.spatial import ConvexHull
+def convex_hull_2d(p):
+    """Counter-clockwise hull of (N, 2) points (Andrew's monotone chain) -> (M, 2)."""
+    pts = sorted(map(tuple, p.tolist()))
 
+    def half(seq):
+        h = []
+        for q in seq:
+            while len(h) >= 2 and ((h[-1][0] - h[-2][0]) * (q[1] - h[-2][1])
+                                   - (h[-1][1] - h[-2][1]) * (q[0] - h[-2][0])) <= 0:
+                h.pop()  # not a left turn
+            h.append(q)
+        return h[:-1]
+
+    return np.array(half(pts) + half(pts[::-1]))
+
+
+def signed_distance_to_polygon(hull, xy):
+    """Max over the edges of a convex CCW polygon of the signed distance to the edge's line (> 0 outside).
+    <= -m means at least m inside; >= m means at least m outside."""
+    e = np.roll(hull, -1, 0) - hull
+    n = np.stack([e[:, 1], -e[:, 0]], 1) / np.linalg.norm(e, axis=1, keepdims=True)  # outward normals
+    return ((xy[:, None, :] - hull[None]) * n[None]).sum(-1).max(1)
+
+
+def polygon_area(hull):
+    x, y = hull[:, 0], hull[:, 1]
+    return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def test_opaque_cube_silhouette_matches_its_projected_corners():
     K, H = 32, 64
     d = box_grid(K, [((8, 24), (8, 24), (8, 24))], 1e3)  # the cube [-0.5, 0.5]^3
     cams = cameras_from_spherical([15, 30], [30, 200], [3.0, 2.5], 40.0)
@@ -48,20 +75,19 @@ def test_opaque_cube_silhouette_matches_its_projected_corners():
     jj, ii = torch.meshgrid(torch.arange(H) + 0.5, torch.arange(H) + 0.5, indexing="xy")
     pix = torch.stack([jj, ii], -1).reshape(-1, 2).double().numpy()
 
-    def hull_of_cube(half):
+    def hulls_of_cube(half):
         corners = torch.cartesian_prod(*[torch.tensor([-half, half])] * 3)
-        return [ConvexHull(uv.double().numpy()) for uv in project_points(cams, corners, H, H)]
+        return [convex_hull_2d(uv.double().numpy()) for uv in project_points(cams, corners, H, H)]
 
     # trilinear interpolation spreads the density half a voxel beyond the faces, so the silhouette of the
     # opaque cube lies between the projections of the cube and of the cube grown by half a voxel
-    inner, outer = hull_of_cube(0.5), hull_of_cube(0.5 + 1.0 / K)
+    inner, outer = hulls_of_cube(0.5), hulls_of_cube(0.5 + 1.0 / K)
     for v in range(2):
-        def signed_px(hull):  # max over edges of the signed edge distance (<= -1: 1 px inside; >= 1: outside)
-            return (pix @ hull.equations[:, :2].T + hull.equations[:, 2]).max(1).reshape(H, H)
         o = op[v]
-        assert (o[signed_px(inner[v]) <= -1.0] > 0.99).all()
-        assert (o[signed_px(outer[v]) >= 1.0] < 0.01).all()
-        assert inner[v].volume < o.sum() < outer[v].volume  # 2D hull "volume" = area in px^2
+        assert (o[signed_distance_to_polygon(inner[v], pix).reshape(H, H) <= -1.0] > 0.99).all()
+        assert (o[signed_distance_to_polygon(outer[v], pix).reshape(H, H) >= 1.0] < 0.01).all()
+        assert polygon_area(inner[v]) < o.sum() < polygon_area(outer[v])
+        assert len(inner[v]) == 6  # a general view of a cube has a hexagonal silhouette
 
 
 @pytest.mark.parametrize("layout", ["batched", "numpy"])
@@ -201,7 +227,8 @@ def test_ray_box_intersect():
     d = torch.tensor([[-1.0, 0, 0], [-1.0, 0, 0], [0.0, 0, 1.0]])
     near, far, hit = ray_box_intersect(o, d)
     assert hit.tolist() == [True, False, True]
-    assert torch.allclose(near[[0, 2]], torch.tensor([2.0, 0.0])) and torch.allclose(far[[0, 2]], torch.tensor([4.0, 1.0]))
+    assert torch.allclose(near[[0, 2]], torch.tensor([2.0, 0.0]))
+    assert torch.allclose(far[[0, 2]], torch.tensor([4.0, 1.0]))
 
 
 def test_coarse_opacity_is_a_near_binary_silhouette():

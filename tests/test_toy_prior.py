@@ -187,3 +187,50 @@ def test_shipped_prior_reproduces_stored_sample_checksum():
     assert abs(got["mean"] - expected["mean"]) < 1e-4
     assert abs(got["abs_dev"] - expected["abs_dev"]) < 1e-4
     assert torch.allclose(torch.tensor(got["view_means"]), torch.tensor(expected["view_means"]), atol=1e-4)
+
+
+def test_sample_checksum_is_deterministic():
+    model = make_model()
+    a, b = sample_checksum(model, n_steps=2), sample_checksum(model, n_steps=2)
+    assert a == b and 0.0 <= a["mean"] <= 1.0 and len(a["view_means"]) == 8
+
+
+# ------------------------------------------------------------------ the training script
+def _tiny_world(path):
+    import numpy as np
+
+    from artdeco_lite.toyworld import ToyWorld, save_toy_world
+
+    rng = np.random.default_rng(0)
+    g = 4
+    world = ToyWorld(images=rng.integers(0, 256, (g, 4, 32, 32, 3), dtype=np.uint8),
+                     c2w=np.repeat(canonical_views().c2w.numpy()[None], g, 0), fovy=np.full((g, 4), 0.7, np.float32),
+                     prompts=np.array(["a brick chair", "a mossy cake"] * 2), styles=np.array(["brick", "mossy"] * 2),
+                     categories=np.array(["chair", "cake"] * 2), coarse=np.zeros((g, 4, 4, 4), bool))
+    return save_toy_world(world, path)
+
+
+def test_training_script_exports_and_resumes_bit_identically(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "train_toy_prior", Path(__file__).resolve().parent.parent / "scripts" / "train_toy_prior.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    data = _tiny_world(tmp_path / "world.npz")
+    common = ["--data", str(data), "--batch-groups", "2", "--warmup", "2", "--no-progress", "--no-samples"]
+    threads = torch.get_num_threads()
+    try:
+        script.main(common + ["--steps", "3", "--out", str(tmp_path / "a.pt"), "--ckpt", str(tmp_path / "a.ckpt")])
+        script.main(common + ["--steps", "1", "--out", str(tmp_path / "b.pt"), "--ckpt", str(tmp_path / "b.ckpt")])
+        script.main(common + ["--steps", "3", "--out", str(tmp_path / "b.pt"), "--ckpt", str(tmp_path / "b.ckpt"),
+                              "--resume"])
+    finally:
+        torch.set_num_threads(threads)
+    a, b = (torch.load(tmp_path / f"{n}.ckpt", weights_only=True) for n in "ab")
+    assert a["step"] == b["step"] == 3
+    assert all(torch.equal(a["ema"][k], b["ema"][k]) for k in a["ema"])  # resume == uninterrupted run
+    prior = load_toy_prior(tmp_path / "a.pt")
+    assert prior.meta["steps"] == 3 and "train_toy_prior.py" in prior.meta["command"]
+    assert (tmp_path / "a_checksum.json").is_file()

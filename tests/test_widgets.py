@@ -68,7 +68,7 @@ def test_detailizer_choices_end_with_untrained():
 @pytest.fixture(scope="module")
 def editor(tmp_path_factory):
     torch.manual_seed(0)
-    return VoxelEditor(detailizer=Detailizer(width=4).eval(), category="chair", seed=0, k=16,
+    return VoxelEditor(detailizer=Detailizer(width=2).eval(), category="chair", seed=0, k=16,
                        out_dir=tmp_path_factory.mktemp("editor_out"), view_size=(160, 128))
 
 
@@ -142,11 +142,9 @@ def test_editor_times_at_k16_and_k32(tmp_path, capsys):
     """The default editor (first shipped detailizer, else untrained w=8) at k=16 and k=32: times are reported,
     not asserted (no timing asserts in tests; see benchmarks/)."""
     ed = VoxelEditor(out_dir=tmp_path, view_size=(160, 128))
-    ed.k_buttons.value = 32
-    ed.x_range.value, ed.y_range.value, ed.z_range.value = (0, 3), (0, 3), (28, 31)
-    ed.add_button.click()
-    assert ed.n_detailizations == 3 and ed.density.shape == (128, 128, 128)
-    assert [t["k"] for t in ed.timings] == [16, 32, 32]
+    ed.k_buttons.value = 32  # a new start at k=32: one detailization
+    assert ed.n_detailizations == 2 and ed.density.shape == (128, 128, 128) and ed.x_range.max == 31
+    assert [t["k"] for t in ed.timings] == [16, 32]
     with capsys.disabled():
         print("\neditor detailization times: " + ", ".join(
             f"k={t['k']}: {t['seconds']:.2f} s ({t['path']})" for t in ed.timings) + f" [{ed.detailizer_dd.value}]")

@@ -1,0 +1,114 @@
+"""The configuration of a training run (:func:`artdeco_lite.train.train_detailizer`), one comment per default.
+
+Official values (threestudio + MVDream fork) are named next to each default; where the toy run departs from them
+the comment says so.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .losses import SDS_FORMS, WEIGHTINGS
+from .voxels import DILATE_MODES
+
+__all__ = ["TrainConfig", "MASK_TARGETS"]
+
+MASK_TARGETS = ("coarse", "structure_mask")
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on (the checkpoint stores it; resuming checks it)."""
+
+    prompt: str = "a wooden chair"  # text prompt y (the toy prior knows a small vocabulary)
+    category: str = "chair"  # shape category of the coarse training set (paper §3.3)
+    categories: tuple[str, ...] | None = None  # several categories, one style (paper Fig. 1 "furniture"); overrides
+    k: int = 16  # coarse resolution (paper: 32)
+    factor: int = 4  # K / k (paper: 128 / 32); fixed by the network
+    width: int = 8  # detailizer width w (paper: 64)
+    mask_dilate: str = "coarse"  # structure mask v_m: paper "coarse"; official "fine" (stage 1) / "none" (stage 2)
+    steps: int = 400  # both stages (official 50k); toy config: ~0.55-0.8 s/step on 1 thread -> ~4-5 min here
+    stage1_fraction: float = 0.3  # stage-1 share of the steps (official 15k of 50k)
+    one_stage: bool = False  # ablation (Fig. "ablation_initialization"): whole set from step 0, same schedules
+    render_size: int = 64  # H = W of the renders (official 64 -> 128 -> 256); encode_images resizes to the prior's
+    n_samples: int = 64  # samples per ray through the [-1,1]^3 box (~1 per fine voxel at K=64)
+    n_groups: int = 1  # camera groups of num_views views per step (official batch 8 = 2 groups of 4)
+    lr: float = 1e-3  # AdamW lr. DEPARTURE: official 1e-4 (50k steps); 1e-3 for a ~400-step toy run
+    betas: tuple[float, float] = (0.9, 0.99)  # AdamW betas (official)
+    eps: float = 1e-15  # AdamW eps (official)
+    weight_decay: float = 0.01  # AdamW weight decay (torch default, as threestudio leaves it)
+    guidance_scale: float = 50.0  # CFG scale s (official MVDream: 50)
+    sds_form: str = "x0"  # "x0" (Eq. (1), official) or "eps" (classic SDS)
+    weighting: str = "sds"  # w(t) of the eps form: "sds", "uniform", "fantasia3d", "sigma_over_alpha"
+    recon_std_rescale: float = 0.5  # x0 form: blend of the std-rescaled x0_hat (official 0.5)
+    mask_target: str = "coarse"  # m_hat from the coarse voxels (paper) or the dilated structure mask (official)
+    random_background_p: float = 0.5  # probability of one random background colour per step, else white
+    seed: int = 0  # seeds the run's generator (cameras, shapes, jitter, t, noise) and the network init
+    device: str = "cpu"  # "cpu" or "cuda[:i]"
+    num_threads: int | None = 1  # torch CPU threads during the run (None: torch's setting). A fixed count makes
+    # runs repeatable (bit-identical resume needs one); on a busy 2-core machine 1 thread was 14x faster than 2
+    # (OpenMP threads waiting on each other); on an idle many-core laptop None may be faster
+    bf16: bool | None = None  # bf16 autocast + channels_last_3d for the CNNs (fp32 render and losses); None: auto,
+    # on where the CPU has native bf16 (AVX512-BF16/AMX, see fastpath) or on CUDA; ~2x faster per step there
+    preview_every: int = 0  # write out_dir/preview_XXXXXX.png every N steps (0: only at the end)
+    checkpoint_every: int = 50  # write out_dir/checkpoint.pt every N steps (0: only at the end)
+    out_dir: str | None = None  # previews, checkpoint.pt, detailizer.pt; None: write nothing (no resume)
+
+    def __post_init__(self) -> None:
+        def bad(name, why):
+            raise ValueError(f"TrainConfig.{name} {why}; got {getattr(self, name)!r}")
+
+        for name in ("k", "steps", "render_size", "n_samples", "n_groups", "width"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                bad(name, "must be a positive integer")
+        if self.k < 4:
+            bad("k", "must be >= 4")
+        if self.factor != 4:
+            bad("factor", "is fixed to 4 by the network (two x2 transposed convs)")
+        if self.render_size < 8:
+            bad("render_size", "must be >= 8 pixels")
+        if not 0.0 <= self.stage1_fraction <= 1.0:
+            bad("stage1_fraction", "must lie in [0, 1]")
+        if not self.lr > 0 or not self.eps > 0 or not self.weight_decay >= 0:
+            raise ValueError(f"lr and eps must be > 0 and weight_decay >= 0; got {self.lr}, {self.eps}, "
+                             f"{self.weight_decay}")
+        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
+            bad("betas", "must be two numbers in [0, 1)")
+        if not self.guidance_scale >= 0:
+            bad("guidance_scale", "must be >= 0")
+        for name, allowed in (("sds_form", SDS_FORMS), ("weighting", WEIGHTINGS), ("mask_target", MASK_TARGETS),
+                              ("mask_dilate", DILATE_MODES)):
+            if getattr(self, name) not in allowed:
+                bad(name, f"must be one of {allowed}")
+        if not 0.0 <= self.recon_std_rescale <= 1.0:
+            bad("recon_std_rescale", "must lie in [0, 1]")
+        if not 0.0 <= self.random_background_p <= 1.0:
+            bad("random_background_p", "must lie in [0, 1]")
+        if not (self.device == "cpu" or str(self.device).startswith("cuda")):
+            bad("device", 'must be "cpu" or "cuda[:i]"')
+        if str(self.device).startswith("cuda") and not torch.cuda.is_available():
+            bad("device", "asks for CUDA but torch.cuda.is_available() is False")
+        if self.num_threads is not None and (int(self.num_threads) != self.num_threads or self.num_threads < 1):
+            bad("num_threads", "must be a positive integer or None")
+        for name in ("preview_every", "checkpoint_every"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
+                bad(name, "must be a non-negative integer")
+        if self.bf16 not in (True, False, None):
+            bad("bf16", "must be True, False or None (auto)")
+        if not isinstance(self.prompt, str):
+            bad("prompt", "must be a string")
+        if self.categories is not None:
+            self.categories = tuple(self.categories)
+            if not self.categories:
+                bad("categories", "must name at least one category (or be None)")
+
+    @property
+    def stage1_steps(self) -> int:
+        """Steps of stage 1 of the schedules (``one_stage`` keeps these schedules and only changes the shapes)."""
+        return int(round(self.stage1_fraction * self.steps))
+
+    @property
+    def category_list(self) -> tuple[str, ...]:
+        return self.categories if self.categories is not None else (self.category,)

@@ -1,0 +1,234 @@
+"""Plotting helpers shared by the notebooks; safe on a machine with no display.
+
+Importing this module calls :func:`setup_headless` (EGL off-screen rendering for VTK when there is
+no ``DISPLAY``). Nothing here calls ``show()``: functions return a ``pv.Plotter`` or a matplotlib
+``Figure``/``Axes`` and the caller shows it (in a notebook: ``plotter.show()`` with the static
+backend stores a PNG in the notebook).
+
+Coordinates: pyvista pictures are drawn in world coordinates, the grid spanning [-1, 1]^3 with z up
+(:mod:`artdeco_lite.voxels`); matplotlib pictures use voxel indices [x, y, z].
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+
+def setup_headless() -> bool:
+    """Without a ``DISPLAY``, make VTK render off-screen through EGL. Returns True if it did.
+
+    Sets ``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow`` and ``PYVISTA_OFF_SCREEN=true`` (only if
+    unset), and ``pyvista.OFF_SCREEN`` when pyvista is already imported.
+    """
+    if os.environ.get("DISPLAY"):
+        return False
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+    import sys
+    if "pyvista" in sys.modules:
+        sys.modules["pyvista"].OFF_SCREEN = True
+    return True
+
+
+setup_headless()
+
+import matplotlib.pyplot as plt  # noqa: E402  (after setup_headless on purpose)
+import pyvista as pv  # noqa: E402
+
+from .voxels import validate_voxels  # noqa: E402
+
+JUPYTER_BACKENDS = ("static", "trame", "html", "client", "server", "none")
+# Default camera: front-left, above, z up (the front of furniture faces -y).
+CAMERA = [(2.9, -3.9, 2.6), (0.0, 0.0, -0.15), (0.0, 0.0, 1.0)]
+
+
+BACKEND_ENV = "ARTDECO_PYVISTA_BACKEND"  # the ONE setting for pyvista's notebook backend (default "static")
+_NEEDS_TRAME = ("trame", "html", "client", "server")  # interactive backends: need the optional trame packages
+
+
+def set_backend(backend: str | None = None) -> str:
+    """Set pyvista's Jupyter backend explicitly: "static" (PNG, stored in the notebook; default),
+    "trame" or "html" for interactive use in a live JupyterLab. None: ``$ARTDECO_PYVISTA_BACKEND`` or
+    "static". Called on import, so pyvista's own default (trame when installed) is never used silently.
+    Returns the backend set; ImportError when an interactive one is asked for without trame installed."""
+    import importlib.util
+
+    backend = backend if backend is not None else os.environ.get(BACKEND_ENV, "static")
+    if backend not in JUPYTER_BACKENDS:
+        raise ValueError(f"backend must be one of {JUPYTER_BACKENDS}; got {backend!r}")
+    if backend in _NEEDS_TRAME and importlib.util.find_spec("trame") is None:
+        raise ImportError(f"pyvista backend {backend!r} needs the optional trame packages "
+                          f"(pip install 'pyvista[jupyter]'); use 'static' (PNG) instead")
+    pv.set_jupyter_backend(backend)
+    return backend
+
+
+try:
+    set_backend()
+except (ImportError, ValueError) as _e:  # a bad $ARTDECO_PYVISTA_BACKEND must not break the import
+    import warnings
+
+    warnings.warn(f"{_e}; using the static backend", stacklevel=1)
+    set_backend("static")
+
+
+def voxel_mesh(v) -> pv.UnstructuredGrid:
+    """The occupied voxels of a (k, k, k) grid as hexahedral cells in world coordinates [-1, 1]^3."""
+    a = validate_voxels(v)
+    k = a.shape[0]
+    grid = pv.ImageData(dimensions=(k + 1,) * 3, spacing=(2.0 / k,) * 3, origin=(-1.0, -1.0, -1.0))
+    grid.cell_data["occupied"] = a.ravel(order="F").astype(np.uint8)   # VTK cells are x-fastest
+    return grid.threshold(0.5, scalars="occupied")
+
+
+def new_plotter(shape=(1, 1), window_size=(400, 400), plotter=None) -> pv.Plotter:
+    """A pyvista Plotter with ``shape`` = (rows, cols) subplots (or ``plotter`` itself if given)."""
+    if plotter is not None:
+        return plotter
+    return pv.Plotter(shape=shape, window_size=list(window_size))
+
+
+def voxel_plotter(v, color="tan", plotter: pv.Plotter | None = None, opacity: float = 1.0,
+                  show_edges: bool = True, window_size=(400, 400), title: str | None = None,
+                  box: bool = True) -> pv.Plotter:
+    """Draw a (k, k, k) grid as cubes in [-1, 1]^3 (z up) and return the plotter (not shown).
+
+    Pass ``plotter`` to draw into an existing one (e.g. overlay a mask with ``opacity=0.3``).
+    ``box`` draws the outline of the [-1, 1]^3 grid.
+    """
+    p = new_plotter(window_size=window_size, plotter=plotter)
+    p.add_mesh(voxel_mesh(v), color=color, opacity=opacity, show_edges=show_edges,
+               edge_color="#333333", line_width=0.5)
+    if box:
+        p.add_mesh(pv.Box((-1, 1, -1, 1, -1, 1)).outline(), color="grey", line_width=1)
+    if title:
+        p.add_text(title, font_size=10)
+    p.camera_position = CAMERA
+    return p
+
+
+def voxels_side_by_side(grids, titles=None, colors=None, window_size=(300, 300)) -> pv.Plotter:
+    """One row of pyvista views, one per grid (each (k, k, k), k may differ). Returns the plotter."""
+    grids = list(grids)
+    n = len(grids)
+    p = new_plotter(shape=(1, n), window_size=(window_size[0] * n, window_size[1]))
+    for i, v in enumerate(grids):
+        p.subplot(0, i)
+        color = colors[i] if colors is not None else "tan"
+        voxel_plotter(v, color=color, plotter=p, title=titles[i] if titles else None)
+    return p
+
+
+def plot_voxels_mpl(v, ax=None, color="tab:blue", title: str | None = None, edgecolor="k"):
+    """Matplotlib ``ax.voxels`` picture of a (k, k, k) grid in voxel-index axes. Returns the Axes."""
+    a = validate_voxels(v, allow_empty=True)
+    if ax is None:
+        ax = plt.figure(figsize=(3, 3)).add_subplot(projection="3d")
+    ax.voxels(a, facecolors=color, edgecolor=edgecolor, linewidth=0.15)
+    k = a.shape[0]
+    ax.set_xlim(0, k); ax.set_ylim(0, k); ax.set_zlim(0, k)
+    ax.set_box_aspect((1, 1, 1))
+    ax.view_init(elev=20, azim=-60)
+    ax.set_axis_off()
+    if title:
+        ax.set_title(title, fontsize=9)
+    return ax
+
+
+def voxel_grid_figure(grids, titles=None, ncols: int = 5, size: float = 2.4, color="tab:blue"):
+    """A matplotlib figure with one ``ax.voxels`` panel per grid, ``ncols`` per row. Returns the Figure."""
+    grids = list(grids)
+    nrows = (len(grids) + ncols - 1) // ncols
+    fig = plt.figure(figsize=(size * ncols, size * nrows))
+    for i, v in enumerate(grids):
+        plot_voxels_mpl(v, fig.add_subplot(nrows, ncols, i + 1, projection="3d"), color=color,
+                        title=titles[i] if titles else None)
+    fig.tight_layout()
+    return fig
+
+
+def plot_mask_slices(coarse, masks: dict, axis: int = 1, index: int | None = None, figsize_per=3.0):
+    """Compare structure masks on one slice: for each mask (K, K, K), show the nearest-upsampled
+    input (dark), the rest of the mask (light) and the outside (white), with voxel counts.
+
+    Parameters
+    ----------
+    coarse : bool (k, k, k), the input grid.
+    masks : {name: bool (K, K, K)} with K a multiple of k.
+    axis : slicing axis (0 = x, 1 = y, 2 = z); index: fine slice index (default: the middle).
+
+    Returns
+    -------
+    matplotlib Figure.
+    """
+    from matplotlib.colors import ListedColormap
+    from .voxels import upsample_nearest
+    c = validate_voxels(coarse)
+    masks = {n: validate_voxels(m, n) for n, m in masks.items()}
+    K = next(iter(masks.values())).shape[0]
+    up = upsample_nearest(c, K // c.shape[0])
+    index = K // 2 if index is None else index
+    cmap = ListedColormap(["white", "#9ecae1", "#08306b", "red"])
+    fig, axes = plt.subplots(1, len(masks), figsize=(figsize_per * len(masks), figsize_per + 0.4))
+    for ax, (name, m) in zip(np.atleast_1d(axes), masks.items()):
+        code = np.take(m, index, axis) * 1 + np.take(up, index, axis) * 1
+        code[np.take(up & ~m, index, axis)] = 3                      # input outside the mask: an error
+        other = [d for d in range(3) if d != axis]
+        ax.imshow(code.T if other[0] < other[1] else code, origin="lower", cmap=cmap, vmin=0, vmax=3,
+                  interpolation="nearest")
+        ax.set_title(f"{name}\n|mask| = {int(m.sum())}", fontsize=9)
+        ax.set_xticks([]); ax.set_yticks([])
+        ax.set_xlabel("xyz"[other[0]]); ax.set_ylabel("xyz"[other[1]])
+    fig.suptitle(f"slice {'xyz'[axis]} = {index} of {K}: dark = upsampled input, light = mask only", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def cameras_plotter(cameras, voxels=None, plotter: pv.Plotter | None = None, frustum_depth: float = 0.6,
+                    rays_per_side: int = 0, ray_length: float | None = None, colors=None,
+                    window_size=(560, 440), camera_position=None, labels: bool = True) -> pv.Plotter:
+    """Draw pinhole cameras (:class:`artdeco_lite.cameras.Cameras`) as frustums, optionally with a few of
+    their rays and a voxel grid, in world coordinates. Returns the plotter (not shown).
+
+    Each frustum is the pyramid from the camera centre to its image plane at ``frustum_depth`` in front of
+    it (a square image, vertical field of view ``fovy``), with a small triangle on the top edge marking the
+    image's "up". ``rays_per_side > 0`` draws ``rays_per_side^2`` rays per camera through evenly spaced
+    pixel centres, ``ray_length`` long (default: the camera distance + 1.5, past the [-1, 1]^3 box).
+    ``camera_position``: a pyvista camera position; default a view from front-left-above fitted to everything.
+    """
+    from .cameras import get_rays
+
+    p = voxel_plotter(voxels, plotter=plotter, window_size=window_size) if voxels is not None else \
+        new_plotter(window_size=window_size, plotter=plotter)
+    if voxels is None:
+        p.add_mesh(pv.Box((-1, 1, -1, 1, -1, 1)).outline(), color="grey", line_width=1)
+    c2w = cameras.c2w.detach().cpu().double().numpy()
+    tan = np.tan(cameras.fovy.detach().cpu().double().numpy() / 2)
+    palette = colors or ["tab:red", "tab:green", "tab:blue", "tab:orange", "tab:purple", "tab:brown"]
+    for v in range(len(c2w)):
+        R, eye, col = c2w[v, :3, :3], c2w[v, :3, 3], palette[v % len(palette)]
+        s = frustum_depth * tan[v]
+        corners = np.array([[-s, s, -frustum_depth], [s, s, -frustum_depth], [s, -s, -frustum_depth],
+                            [-s, -s, -frustum_depth]]) @ R.T + eye  # camera looks along -z_cam
+        tip = np.array([0.0, 1.6 * s, -frustum_depth]) @ R.T + eye
+        seg = [eye, corners[0], eye, corners[1], eye, corners[2], eye, corners[3],
+               corners[0], corners[1], corners[1], corners[2], corners[2], corners[3], corners[3], corners[0],
+               corners[0], tip, tip, corners[1]]
+        p.add_mesh(pv.line_segments_from_points(np.array(seg)), color=col, line_width=2)
+        if labels:
+            p.add_point_labels(eye[None], [f"{v}"], font_size=12, text_color=col, shape=None,
+                               show_points=False, always_visible=True)
+        if rays_per_side > 0:
+            n = int(rays_per_side)
+            o, d = get_rays(cameras[v], n, n)
+            length = ray_length if ray_length is not None else float(np.linalg.norm(eye)) + 1.5
+            o, d = o.reshape(-1, 3).double().numpy(), d.reshape(-1, 3).double().numpy()
+            ends = np.stack([o, o + length * d], 1).reshape(-1, 3)
+            p.add_mesh(pv.line_segments_from_points(ends), color=col, line_width=1, opacity=0.6)
+    if camera_position is not None:
+        p.camera_position = camera_position
+    else:
+        p.camera_position = [(6.5, -7.5, 5.5), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)]
+        p.reset_camera()  # keep the direction, fit the cameras and the box
+    return p

@@ -1,0 +1,97 @@
+"""Tests of the fast inference path (bf16 / channels_last / exact cropping)."""
+import numpy as np
+import pytest
+import torch
+
+from artdeco_lite import fastpath
+from artdeco_lite.networks import Detailizer
+from artdeco_lite.voxels import structure_mask
+
+
+def small_shape(k: int, lo: int, hi: int) -> np.ndarray:
+    v = np.zeros((k, k, k), bool)
+    v[lo:hi, lo:hi, lo] = True
+    v[lo, lo:hi, lo:hi] = True
+    v[hi - 1, hi - 1, lo:hi] = True
+    return v
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    m = Detailizer(width=4).eval()
+    for p in m.parameters():  # x3 the default init: outputs vary (density 0.5..1, albedo 0.2..0.9), not saturated
+        p.data.mul_(3.0)
+    return m
+
+
+@pytest.mark.parametrize("k, lo, hi", [(24, 2, 7), (24, 14, 22), (32, 10, 20), (16, 0, 16)])
+def test_crop_equals_uncropped_inside_mask(model, k, lo, hi):
+    v = small_shape(k, lo, hi)
+    d0, a0 = model.detailize(v, fast=False, crop=False)
+    assert model.last_crop is None
+    d1, a1 = model.detailize(v, fast=False, crop=True)
+    mask = structure_mask(v)
+    if (lo, hi) != (0, k):
+        assert model.last_crop is not None  # the test really exercises a crop
+    np.testing.assert_allclose(d1[mask], d0[mask], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(a1[mask], a0[mask], rtol=1e-5, atol=1e-6)
+    assert (d1[~mask] == 0).all()
+
+
+def test_crop_box_margin_and_clamp():
+    mask = torch.zeros(1, 1, 64, 64, 64)
+    mask[..., 8:12, 40:44, 60:64] = 1  # coarse cells (2, 10, 15)
+    assert fastpath.crop_box(mask, 4, 3) == ((0, 6), (7, 14), (12, 16))
+    assert fastpath.crop_box(torch.zeros(1, 1, 8, 8, 8), 4, 3) is None
+
+
+def test_a_crop_too_small_would_differ(model):
+    """The margin matters: cropping with margin 2 < receptive field changes outputs inside the mask."""
+    v = small_shape(24, 8, 14)
+    vt = torch.from_numpy(v).float()[None, None]
+    with torch.no_grad():
+        full, _ = model.heads(vt, model.mask(vt))
+        box = fastpath.crop_box(model.mask(vt), 4, 2)
+        (x0, x1), (y0, y1), (z0, z1) = box
+        d, _ = model.heads(vt[..., x0:x1, y0:y1, z0:z1], model.mask(vt)[..., 4 * x0:4 * x1, 4 * y0:4 * y1, 4 * z0:4 * z1])
+    ref = full[..., 4 * x0:4 * x1, 4 * y0:4 * y1, 4 * z0:4 * z1]
+    assert (d - ref).abs().max() > 1e-4
+
+
+@pytest.mark.skipif(not torch.ops.mkldnn._is_mkldnn_bf16_supported(), reason="no bf16 kernels on this CPU")
+def test_bf16_close_to_fp32(model):
+    v = small_shape(16, 2, 12)
+    d0, a0 = model.detailize(v, fast=False, crop=False)
+    d1, a1 = model.detailize(v, fast=True)
+    assert model.last_path == fastpath.BF16_PATH
+    mask = structure_mask(v)
+    assert d0[mask].std() > 0.05  # the outputs really vary, so the comparison means something
+    # stated tolerance: bf16 keeps ~3 significant digits; after 9 layers we allow 2% of the density's maximum
+    # and 0.02 in albedo (measured here: 0.6% and 0.004)
+    assert np.abs(d1 - d0).max() <= 0.02 * d0.max()
+    assert np.abs(a1 - a0)[mask].max() <= 0.02
+    assert (d1[~mask] == 0).all() and (d1 >= 0).all() and (a1 >= 0).all() and (a1 <= 1).all()
+    # weights are left in their original (contiguous) layout
+    assert all(p.is_contiguous() for p in model.parameters())
+
+
+def test_env_switch_forces_fp32(model, monkeypatch):
+    monkeypatch.setenv("ARTDECO_DISABLE_BF16", "1")
+    assert fastpath.choose_path(True) == fastpath.FP32_PATH
+    assert fastpath.choose_path(None) == fastpath.FP32_PATH
+    model.detailize(small_shape(8, 1, 5), fast=None)
+    assert model.last_path == fastpath.FP32_PATH
+    assert "ARTDECO_DISABLE_BF16=1" in fastpath.describe() and "auto path: fp32" in fastpath.describe()
+
+
+def test_auto_follows_cpu_detection(monkeypatch):
+    monkeypatch.delenv("ARTDECO_DISABLE_BF16", raising=False)
+    monkeypatch.setattr(fastpath, "bf16_is_fast", lambda: False)
+    assert fastpath.choose_path(None) == fastpath.FP32_PATH
+    assert fastpath.choose_path(True) == fastpath.BF16_PATH
+    monkeypatch.setattr(fastpath, "bf16_is_fast", lambda: True)
+    assert fastpath.choose_path(None) == fastpath.BF16_PATH
+    assert fastpath.choose_path(False) == fastpath.FP32_PATH
+    with pytest.raises(ValueError, match="fast"):
+        fastpath.choose_path("auto")

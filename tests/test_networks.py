@@ -1,0 +1,153 @@
+"""Tests of the detailizer networks (paper §3.1, supplementary "Network architecture")."""
+import numpy as np
+import pytest
+import torch
+import torch.nn as nn
+
+from artdeco_lite.networks import Detailizer, DetailizerConfig, UpsampleCNN, receptive_field_of
+from artdeco_lite.voxels import structure_mask
+
+
+def chair(k: int) -> np.ndarray:
+    """A tiny chair-like grid: seat slab, back slab, four legs."""
+    v = np.zeros((k, k, k), bool)
+    a, b = k // 4, 3 * k // 4
+    v[a:b, a:b, k // 2] = True  # seat
+    v[a:b, a, k // 2:b] = True  # back
+    for x in (a, b - 1):
+        for y in (a, b - 1):
+            v[x, y, a:k // 2] = True  # legs
+    return v
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return Detailizer(width=4).eval()
+
+
+def test_upsample_cnn_layout():
+    net = UpsampleCNN(1, 3, width=64)
+    convs = [m for m in net.layers]
+    assert [type(m).__name__ for m in convs] == ["Conv3d"] * 5 + ["ConvTranspose3d", "Conv3d"] * 2
+    assert [m.out_channels for m in convs] == [64, 128, 256, 256, 512, 256, 256, 128, 3]
+    assert [m.dilation[0] for m in convs[:5]] == [1, 2, 2, 1, 1]
+    # official DECORGAN: about 18.7M parameters per network at w = 64
+    assert abs(UpsampleCNN(1, 1, width=64).num_params() - 18.7e6) < 0.05e6
+
+
+@pytest.mark.parametrize("k", [16, 32])
+def test_output_shapes(k):
+    torch.manual_seed(1)
+    m = Detailizer(width=2).eval()
+    with torch.no_grad():
+        out = m(torch.from_numpy(chair(k)).float()[None, None].repeat(2, 1, 1, 1, 1))
+    K = 4 * k
+    assert out.density.shape == (2, 1, K, K, K)
+    assert out.albedo.shape == (2, 3, K, K, K)
+    assert out.mask.shape == (2, 1, K, K, K)
+    d, a = m.detailize(chair(k), fast=False)
+    assert d.shape == (K, K, K) and a.shape == (K, K, K, 3)
+    assert d.dtype == np.float32 and a.dtype == np.float32
+
+
+def test_density_zero_outside_mask_and_ranges(model):
+    v = chair(16)
+    torch.manual_seed(2)
+    for p in model.parameters():  # large random weights: outputs far from softplus(0)
+        p.data.normal_(0, 0.5)
+    d, a = model.detailize(v, fast=False, crop=False)
+    mask = structure_mask(v, 4, "coarse")
+    assert (d[~mask] == 0).all()
+    assert (d[mask] > 0).any()
+    assert (d >= 0).all() and np.isfinite(d).all()
+    assert (a >= 0).all() and (a <= 1).all()
+    torch.manual_seed(0)
+    model.load_state_dict(Detailizer(width=4).state_dict())
+
+
+@pytest.mark.parametrize("mode", ["coarse", "fine", "none"])
+def test_mask_modes(mode):
+    m = Detailizer(width=2, mask_dilate=mode)
+    v = chair(8)
+    d, _ = m.detailize(v, fast=False)
+    assert ((d > 0) <= structure_mask(v, 4, mode)).all()
+
+
+def test_receptive_field_from_layout_and_empirical():
+    torch.manual_seed(3)
+    m = Detailizer(width=2).eval()
+    assert m.receptive_field() == 9  # 1+2+2+1+1 from the coarse convs, 2 from the upsampling stages
+    k, c = 24, 12
+    base = torch.zeros(1, 1, k, k, k)
+    pert = base.clone()
+    pert[0, 0, c, c, c] = 1
+    with torch.no_grad():
+        changed = (m.G_d(pert) - m.G_d(base)).abs()[0, 0] > 0
+    cells = np.argwhere(changed.numpy()) // 4  # coarse cell of each changed output
+    dist = np.abs(cells - c).max(1)
+    assert dist.max() == m.receptive_field()  # tight: reaches exactly r, never beyond
+
+
+def test_receptive_field_of_simple_stacks():
+    assert receptive_field_of([nn.Conv3d(1, 1, 3, padding=1)]) == 1
+    assert receptive_field_of([nn.Conv3d(1, 1, 3, padding=2, dilation=2)] * 2) == 4
+
+
+def test_config_and_kwargs():
+    assert Detailizer(width=64).config.width == 64
+    assert Detailizer(DetailizerConfig(width=8), width=3).config.width == 3
+    with pytest.raises(ValueError, match="factor"):
+        DetailizerConfig(factor=2)
+    with pytest.raises(ValueError, match="mask_dilate"):
+        DetailizerConfig(mask_dilate="big")
+    with pytest.raises(ValueError, match="width"):
+        DetailizerConfig(width=0)
+    s = Detailizer(width=8).summary(16)
+    assert "586,052" in s and "K=64" in s and "RF=9" in s
+
+
+def test_save_load_round_trip(tmp_path, model):
+    path = tmp_path / "det.pt"
+    model.save(path, prompt="a wooden chair", step=7)
+    m2 = Detailizer.load(path)
+    assert m2.config == model.config
+    assert m2.metadata == {"prompt": "a wooden chair", "step": 7}
+    assert not list(tmp_path.glob(".tmp_*"))  # atomic write left no temporary file
+    v = chair(16)
+    d1, a1 = model.detailize(v, fast=False)
+    d2, a2 = m2.detailize(v, fast=False)
+    np.testing.assert_array_equal(d1, d2)
+    np.testing.assert_array_equal(a1, a2)
+    torch.save({"nope": 1}, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="not a Detailizer checkpoint"):
+        Detailizer.load(tmp_path / "bad.pt")
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.zeros((4, 4)), "3D"),
+    (np.zeros((4, 4, 5)), "cubic"),
+    (np.zeros((4, 4, 4)), "empty"),
+    (np.full((4, 4, 4), 0.5), "binary"),
+])
+def test_bad_input(model, bad, match):
+    with pytest.raises(ValueError, match=match):
+        model.detailize(bad)
+
+
+def test_forward_bad_input(model):
+    with pytest.raises(ValueError, match=r"\(B, 1, k, k, k\)"):
+        model(torch.zeros(1, 2, 4, 4, 4))
+    with pytest.raises(ValueError, match="fast"):
+        model.detailize(chair(8), fast="yes")
+
+
+def test_gradient_reaches_both_networks():
+    torch.manual_seed(4)
+    m = Detailizer(width=2)
+    out = m(torch.from_numpy(chair(8)).float()[None, None])
+    loss = out.density.mean() + out.albedo.mean()
+    loss.backward()
+    for net in (m.G_d, m.G_a):
+        for name, p in net.named_parameters():
+            assert p.grad is not None and p.grad.abs().sum() > 0, name

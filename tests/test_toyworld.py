@@ -1,0 +1,78 @@
+"""Tests of the toy-world dataset builder (artdeco_lite.toyworld): augmentation, rendering, relabelling, I/O."""
+import numpy as np
+import pytest
+import torch
+
+from artdeco_lite.shapes import make_shape
+from artdeco_lite.toyworld import (ToyWorldConfig, augment_coarse, load_toy_world, make_toy_world, render_styled,
+                                   save_toy_world, style_swatches)
+from artdeco_lite.cameras import sample_camera_group
+from artdeco_lite.styles import STYLES, apply_style
+
+
+def test_augment_keeps_voxels_and_ground():
+    v = make_shape("chair", 16, seed=2)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        a = augment_coarse(v, rng)
+        assert a.shape == v.shape and a.sum() == v.sum()
+        assert a[:, :, 0].sum() == v[:, :, 0].sum()  # rotations about z keep the shape standing on z = 0
+
+
+def test_render_styled_shapes_and_background():
+    d, a = apply_style("striped", make_shape("table", 16, seed=0), 4, 0)
+    cams = sample_camera_group(torch.Generator().manual_seed(0))
+    rgb, op = render_styled(d, a, cams, torch.Generator().manual_seed(1), size=16, render_res=32,
+                            background=torch.tensor([0.0, 1.0, 0.0]))
+    assert rgb.shape == (4, 3, 16, 16) and op.shape == (4, 1, 16, 16)
+    assert 0 <= rgb.min() and rgb.max() <= 1
+    corner_empty = op[:, 0, 0, 0] < 0.01
+    assert torch.allclose(rgb[corner_empty, :, 0, 0], torch.tensor([0.0, 1.0, 0.0]), atol=1e-3)
+    assert (op > 0.99).any()  # the shape is opaque somewhere
+
+
+@pytest.fixture(scope="module")
+def tiny_world(tmp_path_factory):
+    cfg = ToyWorldConfig(groups_per_prompt=2, size=16, render_res=16, n_samples=32, styles=("brick",),
+                         categories=("chair", "table"), seed=3)
+    world = make_toy_world(cfg)
+    path = save_toy_world(world, tmp_path_factory.mktemp("tw") / "train.npz")
+    return cfg, world, path
+
+
+def test_tiny_world_contents_and_furniture_relabel(tiny_world):
+    cfg, w, _ = tiny_world
+    assert len(w) == 6  # 2 chair + 2 table groups, + 2 relabelled "piece of furniture" groups
+    assert w.images.shape == (6, 4, 16, 16, 3) and w.images.dtype == np.uint8
+    assert w.opacity.shape == (6, 4, 16, 16) and w.c2w.shape == (6, 4, 4, 4) and w.fovy.shape == (6, 4)
+    assert w.coarse.shape == (6, 16, 16, 16) and w.coarse.dtype == bool
+    assert list(w.prompts[:4]) == ["a brick chair"] * 2 + ["a brick table"] * 2
+    assert list(w.prompts[4:]) == ["a brick piece of furniture"] * 2
+    assert sorted(w.categories[4:]) == ["chair", "table"]  # one of each, real categories kept
+    assert set(w.styles) == {"brick"}
+    assert w.images_float().shape == (6, 4, 3, 16, 16)
+
+
+def test_save_load_roundtrip_and_determinism(tiny_world):
+    cfg, w, path = tiny_world
+    w2 = load_toy_world(path)
+    for name in ("images", "opacity", "c2w", "fovy", "prompts", "styles", "categories", "coarse"):
+        np.testing.assert_array_equal(getattr(w2, name), getattr(w, name))
+    assert load_toy_world(path.parent, "train").meta["groups"] == 6
+    w3 = make_toy_world(cfg)
+    np.testing.assert_array_equal(w3.images, w.images)
+
+
+def test_load_missing_and_bad_config(tmp_path):
+    with pytest.raises(FileNotFoundError, match="make_toy_world.py"):
+        load_toy_world(tmp_path, "train")
+    with pytest.raises(ValueError, match="subsets"):
+        make_toy_world(ToyWorldConfig(styles=("plaid",)))
+
+
+def test_style_swatches():
+    sw = style_swatches(size=16)
+    assert list(sw) == list(STYLES)
+    means = np.stack([s.reshape(-1, 3).mean(0) for s in sw.values()])
+    assert all(s.shape == (16, 16, 3) for s in sw.values())
+    assert np.abs(means[:, None] - means[None]).max(-1)[np.triu_indices(len(STYLES), 1)].min() > 0.01

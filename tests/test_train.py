@@ -1,0 +1,183 @@
+"""The trainer (paper §3.4) and the per-shape baseline, on tiny configs with a Gaussian prior."""
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+import torch.nn as nn
+
+from artdeco_lite.baseline import optimize_per_shape
+from artdeco_lite.cameras import canonical_views
+from artdeco_lite.guidance import GaussianGuidance
+from artdeco_lite.losses import mask_loss, sds_loss
+from artdeco_lite.networks import Detailizer, DetailizerConfig
+from artdeco_lite.render import render, render_coarse_opacity
+from artdeco_lite.shapes import make_shape, simple_shape
+from artdeco_lite.train import TrainConfig, coarse_target, train_detailizer
+
+PROMPT = "a red chair"
+K8 = 8
+
+
+class GainGaussian(GaussianGuidance):
+    """A Gaussian prior with one (pointless) parameter, to check that the prior never gets a gradient."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.gain = nn.Parameter(torch.ones(()))
+
+    def predict_noise(self, x_t, t, cond, c2w=None):
+        return self.gain * super().predict_noise(x_t, t, cond, c2w)
+
+
+def prior(size=16):
+    mu = torch.stack([torch.full((size, size), 0.6), torch.full((size, size), -0.4), torch.full((size, size), -0.6)])
+    return GainGaussian({PROMPT: mu}, std=0.2, num_views=4)
+
+
+def tiny(**kw):
+    base = dict(prompt=PROMPT, k=K8, width=4, render_size=16, n_samples=24, steps=4, guidance_scale=7.5,
+                checkpoint_every=0, seed=0, bf16=False)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+SHAPES = [make_shape("chair", K8, seed=i) for i in range(4)]
+
+
+def eval_mask_loss(det, v):
+    """Mask loss from 4 fixed cameras, no jitter (deterministic)."""
+    cams = canonical_views()
+    with torch.no_grad():
+        out = det(v)
+        r = render(out.density, out.albedo, cams, 16, 16, n_samples=24, occupancy=out.mask)
+        m_hat = render_coarse_opacity(coarse_target(v, out.mask, tiny()), cams, 16, 16, n_samples=24)
+    return float(mask_loss(r.opacity, m_hat))
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One thread: fast on a shared 2-core machine, and the thread count bit-identical resume assumes."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_stage1_run_lowers_mask_loss():
+    # official stage-1 mask (one *fine* voxel of dilation): at k = 8 a coarse-voxel shell would be most of the shape
+    cfg = tiny(steps=25, stage1_fraction=1.0, lr=1e-2, guidance_scale=1.0, mask_dilate="fine")
+    v = torch.from_numpy(simple_shape("chair", K8).astype(np.float32))[None, None]
+    torch.manual_seed(cfg.seed)  # the trainer initialises the network from the same seed
+    before = eval_mask_loss(Detailizer(DetailizerConfig(width=4, mask_dilate="fine")), v)
+    det, hist = train_detailizer(cfg, prior(), progress=False)
+    after = eval_mask_loss(det, v)
+    assert len(hist) == 25 and all(h["stage"] == 1 and h["shape"] == -1 for h in hist)
+    assert after < 0.5 * before, (before, after)
+    keys = {"step", "stage", "loss", "sds", "reg", "lambda_reg", "t_min", "t_max", "t", "grad_norm", "time_s"}
+    assert keys <= hist[0].keys() and hist[0]["lambda_reg"] == 1e4
+
+
+def test_sds_gradient_reaches_cnn_weights_and_not_the_prior():
+    guid = prior()
+    cfg = tiny(steps=1)
+    train_detailizer(cfg, guid, shapes=SHAPES, progress=False)  # freezes the prior
+    assert not guid.gain.requires_grad and guid.gain.grad is None
+    torch.manual_seed(0)
+    det = Detailizer(width=4)
+    v = torch.from_numpy(simple_shape("chair", K8).astype(np.float32))[None, None]
+    out = det(v)
+    cams = canonical_views()
+    r = render(out.density, out.albedo, cams, 16, 16, n_samples=24, stratified=True,
+               generator=torch.Generator().manual_seed(0), occupancy=out.mask)
+    sds = sds_loss("x0", guid, r.rgb, guid.encode_prompt([PROMPT]), cams.c2w, t_range=(0.2, 0.8),
+                   guidance_scale=7.5, generator=torch.Generator().manual_seed(0))
+    sds.loss.backward()  # SDS alone, no mask loss
+    for name, p in det.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+    assert guid.gain.grad is None
+
+
+def test_two_stages_and_one_stage_ablation():
+    _, hist = train_detailizer(tiny(steps=4, stage1_fraction=0.5), prior(), shapes=SHAPES, progress=False)
+    assert [h["stage"] for h in hist] == [1, 1, 2, 2]
+    assert hist[0]["shape"] == -1 and all(0 <= h["shape"] < len(SHAPES) for h in hist[2:])
+    assert hist[2]["lambda_reg"] == 1000.0  # stage 2 restarts lambda at the official 1000
+    _, one = train_detailizer(tiny(steps=4, stage1_fraction=0.5, one_stage=True), prior(), shapes=SHAPES,
+                              progress=False)
+    assert all(h["shape"] >= 0 for h in one)  # the whole set from step 0 ...
+    assert [h["lambda_reg"] for h in one] == [h["lambda_reg"] for h in hist]  # ... with the same schedules
+
+
+@pytest.mark.parametrize("bf16", [False, True])
+def test_resume_is_bit_identical(tmp_path, bf16):
+    base = tiny(steps=6, stage1_fraction=0.5, checkpoint_every=2, bf16=bf16)
+    straight, hist_a = train_detailizer(dataclasses.replace(base, out_dir=str(tmp_path / "a")), prior(),
+                                        shapes=SHAPES, progress=False)
+    cfg_b = dataclasses.replace(base, out_dir=str(tmp_path / "b"))
+    _, part = train_detailizer(cfg_b, prior(), shapes=SHAPES, progress=False, stop_at=3)  # "killed" at step 3
+    assert len(part) == 3 and not (tmp_path / "b" / "detailizer.pt").exists()
+    ck = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)
+    assert ck["step"] == 3
+    # perturb every global RNG: resume must restore them from the checkpoint
+    torch.manual_seed(999), np.random.seed(999)
+    resumed, hist_b = train_detailizer(cfg_b, prior(), shapes=SHAPES, progress=False, resume=True)
+    sa, sb = straight.state_dict(), resumed.state_dict()
+    assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+    strip = lambda h: [{k: v for k, v in d.items() if k != "time_s"} for d in h]  # noqa: E731
+    assert strip(hist_a) == strip(hist_b)
+    assert (tmp_path / "b" / "detailizer.pt").exists() and (tmp_path / "a" / "preview_000006.png").exists()
+    assert not list((tmp_path / "b").glob(".tmp_*"))  # atomic writes leave no temporary file
+    # the shipped weights file loads
+    assert torch.equal(Detailizer.load(tmp_path / "b" / "detailizer.pt").state_dict()["G_d.layers.0.weight"],
+                       sa["G_d.layers.0.weight"])
+    with pytest.raises(ValueError, match="config differs"):
+        train_detailizer(dataclasses.replace(cfg_b, lr=5e-3), prior(), shapes=SHAPES, progress=False, resume=True)
+
+
+def test_per_shape_baseline():
+    coarse = simple_shape("chair", K8)
+    res = optimize_per_shape(coarse, prior(), PROMPT, steps=12, lr=5e-2, config=tiny())
+    K = 4 * K8
+    assert res.density.shape == (K,) * 3 and res.albedo.shape == (K,) * 3 + (3,)
+    from artdeco_lite.voxels import structure_mask
+
+    outside = ~structure_mask(coarse)
+    assert (res.density[outside] == 0).all() and res.density.min() >= 0
+    assert 0 <= res.albedo.min() and res.albedo.max() <= 1
+    assert len(res.history) == 12 and res.history[-1]["reg"] < res.history[0]["reg"]
+    with pytest.raises(ValueError, match="config.k"):
+        optimize_per_shape(make_shape("chair", 12, seed=0), prior(), PROMPT, steps=1, config=tiny())
+
+
+@pytest.mark.parametrize("bad,match", [
+    (dict(steps=0), "steps"), (dict(lr=-1.0), "lr"), (dict(sds_form="v"), "sds_form"),
+    (dict(factor=2), "factor"), (dict(device="tpu"), "device"), (dict(stage1_fraction=1.5), "stage1_fraction"),
+    (dict(render_size=4), "render_size"), (dict(weighting="x"), "weighting"), (dict(betas=(0.9, 1.2)), "betas"),
+    (dict(recon_std_rescale=2.0), "recon_std_rescale"), (dict(mask_target="box"), "mask_target"),
+    (dict(random_background_p=-0.1), "random_background_p"), (dict(k=3), "k"), (dict(categories=()), "categories"),
+    (dict(num_threads=0), "num_threads"), (dict(bf16="yes"), "bf16"),
+])
+def test_bad_config_raises(bad, match):
+    with pytest.raises(ValueError, match=match):
+        tiny(**bad)
+
+
+def test_bad_run_arguments_raise(tmp_path):
+    with pytest.raises(ValueError, match="out_dir"):
+        train_detailizer(tiny(), prior(), shapes=SHAPES, progress=False, resume=True)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        train_detailizer(tiny(out_dir=str(tmp_path)), prior(), shapes=SHAPES, progress=False, resume=True)
+    with pytest.raises(ValueError, match="match TrainConfig.k"):
+        train_detailizer(tiny(stage1_fraction=0.5), prior(), shapes=[make_shape("chair", 12)], progress=False)
+
+
+def test_threads_restored_and_bf16_switch(monkeypatch):
+    from artdeco_lite.train import use_bf16_for
+
+    torch.set_num_threads(1)
+    train_detailizer(tiny(steps=1, stage1_fraction=1.0, num_threads=2), prior(), progress=False)
+    assert torch.get_num_threads() == 1  # the run's thread count does not leak out
+    monkeypatch.setenv("ARTDECO_DISABLE_BF16", "1")  # the fast path's off switch also turns training bf16 off
+    assert use_bf16_for(tiny(bf16=None), torch.device("cpu")) is False
+    assert use_bf16_for(tiny(bf16=True), torch.device("cpu")) is True
