@@ -76,8 +76,8 @@ def load_data(path: Path, num_views: int):
     if not path.exists():
         out = path.parent
         print(f"[train_toy_prior] no toy world at {path}; generating it into {out} (scripts/make_toy_world.py)")
-        subprocess.run([sys.executable, str(ROOT / "scripts" / "make_toy_world.py"), "--seed", "0", "--out", str(out),
-                        "--splits", "train"], check=True)
+        subprocess.run([sys.executable, str(ROOT / "scripts" / "make_toy_world.py"), "--seed", "0", "--out", str(out)],
+                       check=True)  # train + heldout splits (heldout: the end-of-run evaluation)
     world = load_toy_world(path)
     x0 = world.images_float() * 2 - 1  # (G, 4, 3, S, S)
     c2w = torch.from_numpy(world.c2w).float()  # (G, 4, 4, 4)
@@ -121,6 +121,28 @@ def train_step(model, ema, opt, batch, gen, p_uncond: float, ema_decay: float) -
     return loss.item()
 
 
+@torch.no_grad()
+def evaluate(model, x0, c2w, ids, max_groups: int = 48, seed: int = 1234) -> dict:
+    """Denoising eps-MSE at fixed t with the true prompt vs the null prompt (fixed noise, EMA weights).
+
+    ``null - text`` > 0 means the prompt helps denoising, i.e. the prior *uses* the text (what SDS relies on).
+    """
+    gen = torch.Generator().manual_seed(seed)
+    idx = torch.randperm(len(x0), generator=gen)[:max_groups]
+    x, c, tok = x0[idx], c2w[idx], ids[idx]
+    v = x.shape[1]
+    x, c, tok = x.flatten(0, 1), c.flatten(0, 1), tok.repeat_interleave(v, 0)
+    out = {}
+    for t in (100, 300, 500, 700, 900):
+        tt = torch.full((len(x),), t, dtype=torch.long)
+        eps = torch.randn(x.shape, generator=gen)
+        xt = model.schedule.add_noise(x, eps, tt)
+        mse = [(model.predict_noise(xt, tt, cond, c) - eps).pow(2).mean().item()
+               for cond in (tok, torch.zeros_like(tok))]
+        out[str(t)] = {"text": round(mse[0], 5), "null": round(mse[1], 5)}
+    return out
+
+
 def main(argv=None) -> None:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -130,7 +152,8 @@ def main(argv=None) -> None:
     default_out = DEFAULT_PRIOR_PATH if args.num_views > 1 else DEFAULT_PRIOR_PATH.with_name("toy_prior_1view.pt")
     out = Path(args.out) if args.out else default_out
     ckpt = Path(args.ckpt) if args.ckpt else ROOT / "outputs" / "toy_prior" / (out.stem + ".ckpt")
-    command = "python scripts/train_toy_prior.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    argv = list(argv) if argv is not None else sys.argv[1:]
+    command = "python scripts/train_toy_prior.py " + " ".join(shlex.quote(a) for a in argv)
     print(f"[train_toy_prior] command: {command}\n[train_toy_prior] seed: {args.seed}  threads: {args.threads}")
 
     torch.manual_seed(args.seed)
@@ -156,9 +179,10 @@ def main(argv=None) -> None:
 
     def save_ckpt():
         atomic_torch_save({"model": model.net.state_dict(), "ema": ema, "optimizer": opt.state_dict(), "step": step,
-                           "rng": capture_rng_state(gen), "history": history, "smooth": smooth, "config": vars(args)}, ckpt)
+                           "rng": capture_rng_state(gen), "history": history, "smooth": smooth,
+                           "config": vars(args)}, ckpt)
 
-    t_start = time.time()
+    t_start, step0 = time.time(), step
     bar = None
     if not args.no_progress:
         from tqdm.auto import tqdm
@@ -181,7 +205,7 @@ def main(argv=None) -> None:
             bar.update(1)
             bar.set_postfix(loss=f"{smooth:.4f}", lr=f"{group['lr']:.1e}")
         elif step % 100 == 0:
-            print(f"step {step}/{args.steps} loss {smooth:.4f} ({(time.time() - t_start) / max(1, step):.2f} s/step)")
+            print(f"step {step}/{args.steps} loss {smooth:.4f} ({(time.time() - t_start) / (step - step0):.2f} s/step)")
         if step % args.ckpt_every == 0:
             save_ckpt()
     if bar is not None:
@@ -201,6 +225,13 @@ def main(argv=None) -> None:
                 loss_history=history, data=str(args.data), threads=args.threads)
     final.save(out, half=True, **meta)
     final = ToyMVDiffusion.load(out).eval()  # what ships (float16-rounded weights)
+    heldout = Path(args.data).with_name("heldout.npz")
+    if heldout.exists():  # coarse test-split shapes the prior never saw
+        meta["eval_heldout"] = evaluate(final, *load_data(heldout, args.num_views))
+        print("[train_toy_prior] held-out eps-MSE by t (text / null prompt): " +
+              ", ".join(f"{t}: {d['text']:.4f} / {d['null']:.4f}" for t, d in meta["eval_heldout"].items()))
+        final.save(out, half=True, **meta)
+        final = ToyMVDiffusion.load(out).eval()
     checksum = sample_checksum(final)
     out.with_name(out.stem + "_checksum.json").write_text(json.dumps(checksum, indent=2))
     print(f"[train_toy_prior] wrote {out} ({out.stat().st_size / 2**20:.2f} MB), step {step}, "

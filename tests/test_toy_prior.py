@@ -204,6 +204,7 @@ def _tiny_world(path):
     rng = np.random.default_rng(0)
     g = 4
     world = ToyWorld(images=rng.integers(0, 256, (g, 4, 32, 32, 3), dtype=np.uint8),
+                     opacity=np.full((g, 4, 32, 32), 255, np.uint8),
                      c2w=np.repeat(canonical_views().c2w.numpy()[None], g, 0), fovy=np.full((g, 4), 0.7, np.float32),
                      prompts=np.array(["a brick chair", "a mossy cake"] * 2), styles=np.array(["brick", "mossy"] * 2),
                      categories=np.array(["chair", "cake"] * 2), coarse=np.zeros((g, 4, 4, 4), bool))

@@ -1,0 +1,205 @@
+"""One SDS training step at the toy config: naive path vs the trainer's fast path, in the same run.
+
+    .venv/bin/python benchmarks/train_step.py                 # 1 thread, 5 timed steps per path (~1 min)
+    .venv/bin/python benchmarks/train_step.py --threads 2     # two torch threads (wall time is the headline)
+    .venv/bin/python benchmarks/train_step.py --steps 9 --no-memory
+
+The step is the trainer's (:mod:`artdeco_lite.train`): coarse chair (k=16) -> Detailizer (w=8, both CNNs) ->
+K=64 density/albedo -> ``render_losses`` (4 MVDream-style views at 64x64, 64 samples per ray, coarse-mask
+render, one prior forward with CFG on 2 x 4 images, x0-form SDS + mask loss, Eq. (3)) -> backward -> AdamW step.
+The prior is the shipped toy prior when ``data/toy_prior/toy_prior.pt`` exists, else an untrained
+``ToyMVDiffusion`` of the same architecture (same cost; the table says which).
+
+Paths (same shape, seeds, cameras, t and noise):
+
+* ``naive``  -- dense fp32 CNNs in the default layout, dense renderer (``skip_empty=False``: every sample of
+  every ray through the [-1,1]^3 box);
+* ``fast``   -- what ``train_detailizer`` does: bf16 autocast + channels_last_3d weights/input where the CPU has
+  native bf16 (``use_bf16_for``; see ``fastpath.describe()``), renderer with empty-space skipping (default).
+
+The two paths' steps are interleaved (naive, fast, naive, ...) after warm-up so that load changes on a shared
+machine hit both alike. Reported: medians of process CPU time (``time.process_time``; with one thread this is the
+work done, independent of other jobs) and of wall time, a per-phase breakdown, and the peak resident memory of
+each path measured in a fresh subprocess (``ru_maxrss`` after a few steps, minus the RSS after setup).
+
+The trainer has no ``train_step`` function to call (the step lives inline in ``train._train``), so
+:func:`train_step` below composes the same pieces (``Detailizer``, ``coarse_target``, ``render_losses``, AdamW).
+``render_losses`` always renders with ``skip_empty=True``; the naive path swaps in the dense renderer by
+patching ``artdeco_lite.train.render`` / ``render_coarse_opacity`` for the duration of its steps.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import functools
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from unittest import mock
+
+import numpy as np
+import torch
+
+from artdeco_lite import fastpath
+from artdeco_lite import render as render_mod
+from artdeco_lite import train as train_mod
+from artdeco_lite.networks import Detailizer, DetailizerConfig
+from artdeco_lite.schedules import CurriculumSchedules
+from artdeco_lite.shapes import simple_shape
+from artdeco_lite.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, load_toy_prior
+from artdeco_lite.train import TrainConfig, coarse_target, render_losses, use_bf16_for
+
+PATHS = ("naive", "fast")
+PHASES = ("cnn_fwd", "render_loss_fwd", "backward", "optimizer")
+TARGET = 5.0  # issue goal: fast >= 5x faster than naive
+
+
+def load_prior():
+    """(guidance, description): the shipped toy prior if its weights exist, else an untrained one."""
+    if DEFAULT_PRIOR_PATH.is_file():
+        return load_toy_prior(), f"toy prior ({DEFAULT_PRIOR_PATH.name}, trained)"
+    torch.manual_seed(0)
+    g = ToyMVDiffusion().eval().requires_grad_(False)
+    return g, "UNTRAINED ToyMVDiffusion (same architecture; weights not shipped yet)"
+
+
+@contextlib.contextmanager
+def renderer(path: str):
+    """The naive path renders densely: patch the renderer the trainer's ``render_losses`` calls."""
+    if path == "fast":
+        yield
+        return
+    with mock.patch.object(train_mod, "render", functools.partial(render_mod.render, skip_empty=False)), \
+            mock.patch.object(train_mod, "render_coarse_opacity",
+                              functools.partial(render_mod.render_coarse_opacity, skip_empty=False)):
+        yield
+
+
+class Run:
+    """One path's model, optimiser and generator (both paths start from the same seeds)."""
+
+    def __init__(self, path: str, cfg: TrainConfig, guidance, seed: int = 0):
+        self.path, self.cfg, self.guidance = path, cfg, guidance
+        self.bf16 = path == "fast" and use_bf16_for(cfg, torch.device("cpu"))
+        self.layout = torch.channels_last_3d if self.bf16 else torch.contiguous_format
+        torch.manual_seed(seed)
+        self.model = Detailizer(DetailizerConfig(width=cfg.width, factor=cfg.factor,
+                                                 mask_dilate=cfg.mask_dilate)).to(memory_format=self.layout).train()
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
+                                     weight_decay=cfg.weight_decay)
+        self.gen = torch.Generator().manual_seed(seed)
+        v = torch.from_numpy(simple_shape(cfg.category, cfg.k).astype(np.float32))[None, None]
+        self.v = v.contiguous(memory_format=self.layout)
+        self.cond = guidance.encode_prompt([cfg.prompt])
+        self.sched = CurriculumSchedules(cfg.steps, cfg.stage1_steps)
+        self.kernels = fastpath.BF16_PATH if self.bf16 else fastpath.FP32_PATH
+
+    def train_step(self, step: int, clock) -> dict:
+        """One trainer step (as in ``train._train``); returns the per-phase times of ``clock``."""
+        t = [clock()]
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            fields = self.model(self.v)
+        t.append(clock())
+        with renderer(self.path):
+            loss, info, *_ = render_losses(fields.density.float(), fields.albedo.float(), fields.mask,
+                                           coarse_target(self.v, fields.mask, self.cfg), self.guidance, self.cond,
+                                           self.cfg, self.sched, step, self.gen)
+        t.append(clock())
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        t.append(clock())
+        self.opt.step()
+        t.append(clock())
+        return {**dict(zip(PHASES, np.diff(t))), "loss": info["loss"]}
+
+
+def timed_step(run: Run, step: int) -> dict:
+    w0, c0 = time.perf_counter(), time.process_time()
+    phases = run.train_step(step, time.process_time)
+    return {"wall": time.perf_counter() - w0, "cpu": time.process_time() - c0, **phases}
+
+
+def memory_worker(path: str, steps: int, threads: int) -> dict:
+    """Peak RSS of one path in this (fresh) process: ru_maxrss after ``steps`` steps minus RSS after setup."""
+    torch.set_num_threads(threads)
+    guidance, _ = load_prior()
+    run = Run(path, TrainConfig(), guidance)
+    with open("/proc/self/statm") as f:
+        base_mb = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    for s in range(steps):
+        run.train_step(s, time.process_time)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"path": path, "peak_mb": peak_mb, "step_mb": peak_mb - base_mb}
+
+
+def measure_memory(threads: int) -> dict:
+    out = {}
+    for path in PATHS:
+        cmd = [sys.executable, __file__, "--memory-worker", path, "--threads", str(threads)]
+        res = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+        out[path] = json.loads(res.strip().splitlines()[-1])
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1: CPU time is the headline)")
+    ap.add_argument("--steps", type=int, default=5, help="timed steps per path (medians reported)")
+    ap.add_argument("--warmup", type=int, default=1, help="untimed steps per path first")
+    ap.add_argument("--no-memory", action="store_true", help="skip the peak-memory subprocesses")
+    ap.add_argument("--memory-worker", choices=PATHS, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.threads < 1 or args.steps < 1 or args.warmup < 0:
+        ap.error("--threads and --steps must be >= 1, --warmup >= 0")
+    if args.memory_worker:
+        print(json.dumps(memory_worker(args.memory_worker, 2, args.threads)))
+        return 0
+
+    torch.set_num_threads(args.threads)
+    guidance, prior_desc = load_prior()
+    cfg = TrainConfig()
+    runs = {p: Run(p, cfg, guidance) for p in PATHS}
+    for s in range(args.warmup):
+        for p in PATHS:
+            runs[p].train_step(s, time.process_time)
+    rows = {p: [] for p in PATHS}
+    for s in range(args.warmup, args.warmup + args.steps):  # interleaved: load drift hits both paths alike
+        for p in PATHS:
+            rows[p].append(timed_step(runs[p], s))
+    med = {p: {k: float(np.median([r[k] for r in rows[p]])) for k in ("wall", "cpu") + PHASES} for p in PATHS}
+    mem = None if args.no_memory else measure_memory(args.threads)
+
+    print(fastpath.describe())
+    print(f"config: k={cfg.k} -> K={cfg.k * cfg.factor}, width {cfg.width}, {guidance.num_views} views at "
+          f"{cfg.render_size}x{cfg.render_size}, {cfg.n_samples} samples/ray, CFG {cfg.guidance_scale}, "
+          f"SDS form {cfg.sds_form!r}, AdamW; input simple_shape({cfg.category!r}, {cfg.k})")
+    print(f"prior: {prior_desc}; {sum(p.numel() for p in guidance.parameters()):,} params, "
+          f"{guidance.image_size}x{guidance.image_size} pixel space")
+    print(f"threads: {torch.get_num_threads()}; medians of {args.steps} interleaved steps after {args.warmup} "
+          f"warm-up step(s) per path\n")
+    print(f"{'path':>6} {'kernels':>18} {'render':>12} {'CPU s/step':>10} {'wall s/step':>11} "
+          + " ".join(f"{ph:>15}" for ph in PHASES) + f" {'peak MB':>8} {'step MB':>8}")
+    for p in PATHS:
+        r, m = med[p], (mem or {}).get(p)
+        rend = "dense" if p == "naive" else "skip_empty"
+        print(f"{p:>6} {runs[p].kernels:>18} {rend:>12} {r['cpu']:>10.3f} {r['wall']:>11.3f} "
+              + " ".join(f"{r[ph]:>15.3f}" for ph in PHASES)
+              + (f" {m['peak_mb']:>8.0f} {m['step_mb']:>8.0f}" if m else f" {'-':>8} {'-':>8}"))
+    ratio_cpu = med["naive"]["cpu"] / med["fast"]["cpu"]
+    ratio_wall = med["naive"]["wall"] / med["fast"]["wall"]
+    print(f"\nspeed-up fast vs naive: {ratio_cpu:.1f}x CPU time, {ratio_wall:.1f}x wall time "
+          f"(per phase, CPU: " + ", ".join(f"{ph} {med['naive'][ph] / max(med['fast'][ph], 1e-9):.1f}x"
+                                          for ph in PHASES) + ")")
+    headline = ratio_cpu if args.threads == 1 else ratio_wall
+    print(f"target fast >= {TARGET:.0f}x naive ({'CPU' if args.threads == 1 else 'wall'} time): "
+          f"{'MET' if headline >= TARGET else 'NOT MET'} ({headline:.1f}x)")
+    print("phase times are CPU seconds; 'step MB' = peak RSS minus RSS after setup, each path in a fresh process")
+    print(f"load average at the end: {' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
