@@ -1,4 +1,4 @@
-"""Command line: ``python -m artdeco_lite {list, info, detailize, train, evaluate, demo}`` (argparse).
+"""Command line: ``python -m artdeco_lite {list, info, detailize, train, evaluate, demo, reproduce}``.
 
 Any bad input (wrong shape, non-binary or empty grid, NaN, unknown detailizer, unknown prompt word, missing
 file, bad suffix, bad option) prints exactly one line ``error: ...`` on stderr and exits with code 2; output
@@ -117,7 +117,7 @@ def cmd_train(args) -> int:
     if args.steps is not None:
         kwargs["steps"] = args.steps
     cfg = TrainConfig(**kwargs)  # ValueError on a bad category / step count
-    guidance = load_toy_prior()
+    guidance = load_toy_prior(args.prior)  # FileNotFoundError (exit 2) if it is missing
     t0 = time.perf_counter()
     det = train_detailizer(cfg, guidance).detailizer
     wall = time.perf_counter() - t0
@@ -164,6 +164,28 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_reproduce(args) -> int:
+    from .reproduce import RUNS, ReproduceConfig, run_reproduce
+
+    if args.jobs < 1:
+        raise UsageError(f"--jobs must be >= 1; got {args.jobs}")
+    only = tuple(n for n in args.only.split(",") if n) if args.only else None
+    if only is not None and (not only or any(n not in RUNS for n in only)):
+        raise UsageError(f"--only takes run names from {list(RUNS)} (comma-separated); got {args.only!r}")
+    kw = {k: v for k, v in (("steps", args.steps), ("baseline_steps", args.baseline_steps), ("out", args.out),
+                            ("prior", args.prior)) if v is not None}
+    cfg = (ReproduceConfig.quick if args.quick else ReproduceConfig)(only=only, jobs=args.jobs, **kw)
+    command = "python -m artdeco_lite reproduce" + "".join(
+        f" {flag} {val}" for flag, val in (("--only", args.only), ("--jobs", args.jobs), ("--steps", args.steps),
+                                           ("--baseline-steps", args.baseline_steps), ("--out", args.out),
+                                           ("--prior", args.prior))
+        if val is not None) + (" --quick" if args.quick else "")
+    run_reproduce(cfg, command=command)
+    print(f"wrote {Path(cfg.out) / 'reproduce.json'} and reproduce.md")
+    print((Path(cfg.out) / "reproduce.md").read_text())
+    return 0
+
+
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     from .export import EXPORT_THRESHOLD
@@ -195,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="checkpoint path (default outputs/checkpoints/<prompt>.pt)")
     s.add_argument("--seed", type=int, default=0, help="seed (same seed, same result)")
     s.add_argument("--run-dir", default=None, help="folder for previews and the resumable checkpoint.pt")
+    s.add_argument("--prior", default=None, help="toy prior file (default: the shipped data/toy_prior/toy_prior.pt)")
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser("evaluate", help="Strict/Loose-IoU, style score and speed on the test split")
@@ -207,6 +230,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="outputs/demo", help="output folder (default outputs/demo)")
     s.add_argument("--quick", action="store_true", help="one shape per detailizer and a very short live run")
     s.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("reproduce", help="the ablation table of the toy world (lambda_reg, one/two-stage, baseline, "
+                                         "single/multi-view prior, speed) -> data/results/reproduce.json")
+    s.add_argument("--quick", action="store_true", help="tiny version (< 1 min; writes outputs/reproduce_quick/)")
+    s.add_argument("--only", default=None, help="comma-separated run names; replaces them in an existing result")
+    s.add_argument("--jobs", type=int, default=1, help="parallel worker processes (1 thread each; default 1)")
+    s.add_argument("--steps", type=int, default=None, help="SDS steps per training run (default 300; quick 6)")
+    s.add_argument("--baseline-steps", type=int, default=None, help="per-shape baseline steps (default 150)")
+    s.add_argument("--out", default=None, help="result folder (default data/results; quick outputs/reproduce_quick)")
+    s.add_argument("--prior", default=None, help="multi-view toy prior (default data/toy_prior/toy_prior.pt)")
+    s.set_defaults(func=cmd_reproduce)
     return p
 
 

@@ -167,6 +167,8 @@ def render_fid(images_a, images_b, judge: JudgeNet | None = None) -> float:
     """Render-FID analogue: Fréchet distance of judge features of two image sets (each (N, 3, H, W), N >= 2).
 
     Lower is closer. Small sets give a biased (too high) value, as FID does: compare numbers computed
-    with the same set sizes.
+    with the same set sizes. With N << D = 128 the covariances are rank N - 1, so the value is dominated
+    by the mean term and by *which shapes* are in a set: use >= 8 images from >= 2 shapes per set (4 views
+    of one shape measure that shape more than its style; tests/test_judge.py compares 8 vs 8).
     """
     return frechet_distance(judge_features(images_a, judge).numpy(), judge_features(images_b, judge).numpy())

@@ -101,7 +101,7 @@ def render_styled(density: np.ndarray, albedo: np.ndarray, cameras, generator: t
     """
     with torch.no_grad():
         out = render(density, albedo, cameras, render_res, render_res, n_samples=n_samples,
-                     background=background, generator=generator, skip_empty=False)  # dense path: faster here
+                     background=background, generator=generator, skip_empty=False)  # dense (as the shipped data)
     rgb, opacity = out.rgb, out.opacity
     if render_res != size:
         rgb = F.interpolate(rgb, size=(size, size), mode="area")

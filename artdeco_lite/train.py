@@ -70,7 +70,7 @@ def render_losses(density, albedo, occupancy, target, guidance: Guidance, cond, 
     with torch.no_grad():
         m_hat = render_coarse_opacity(target, cams, H, W, n_samples=cfg.n_samples)
     t_min, t_max = sched.t_range(step)
-    lam = sched.lambda_reg(step)
+    lam = cfg.lambda_reg_scale * sched.lambda_reg(step)  # scale: the lambda_reg ablation (Table 2)
     sds = sds_loss(cfg.sds_form, guidance, out.rgb, cond, cams.c2w.to(out.rgb.device), t_range=(t_min, t_max),
                    guidance_scale=cfg.guidance_scale, generator=gen, weighting=cfg.weighting,
                    recon_std_rescale=cfg.recon_std_rescale)
@@ -194,7 +194,8 @@ def _train(config, guidance, shapes, resume, progress, stop_at) -> TrainResult:
             raise ValueError("resume=True needs TrainConfig.out_dir (where checkpoint.pt lives) or a path")
         path = Path(resume) if not isinstance(resume, bool) else out_dir / "checkpoint.pt"
         ck = load_checkpoint(path)
-        check_resumable(ck["config"], dataclasses.asdict(cfg), path, RESUME_MAY_DIFFER)
+        saved = {**dataclasses.asdict(TrainConfig()), **ck["config"]}  # fields newer than the file: defaults
+        check_resumable(saved, dataclasses.asdict(cfg), path, RESUME_MAY_DIFFER)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         step, history = int(ck["step"]), list(ck["history"])

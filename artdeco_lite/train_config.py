@@ -42,6 +42,8 @@ class TrainConfig:
     sds_form: str = "x0"  # "x0" (Eq. (1), official) or "eps" (classic SDS)
     weighting: str = "sds"  # w(t) of the eps form: "sds", "uniform", "fantasia3d", "sigma_over_alpha"
     recon_std_rescale: float = 0.5  # x0 form: blend of the std-rescaled x0_hat (official 0.5)
+    lambda_reg_scale: float = 1.0  # ablation (Table 2): lambda_reg(step) = scale * the official schedule
+    # (1e4 -> 10 in stage 1, 1e3 -> 10 in stage 2); 0 = no mask loss, 1e-2 = "lambda_reg = 10^2"
     mask_target: str = "coarse"  # m_hat from the coarse voxels (paper) or the dilated structure mask (official)
     random_background_p: float = 0.5  # probability of one random background colour per step, else white
     seed: int = 0  # seeds the run's generator (cameras, shapes, jitter, t, noise) and the network init
@@ -84,6 +86,8 @@ class TrainConfig:
                 bad(name, f"must be one of {allowed}")
         if not 0.0 <= self.recon_std_rescale <= 1.0:
             bad("recon_std_rescale", "must lie in [0, 1]")
+        if not 0.0 <= self.lambda_reg_scale < float("inf"):
+            bad("lambda_reg_scale", "must be a finite number >= 0")
         if not 0.0 <= self.random_background_p <= 1.0:
             bad("random_background_p", "must lie in [0, 1]")
         if not (self.device == "cpu" or str(self.device).startswith("cuda")):

@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import importlib
 import json
 import os
 import resource
@@ -44,13 +45,15 @@ import numpy as np
 import torch
 
 from artdeco_lite import fastpath
-from artdeco_lite import render as render_mod
-from artdeco_lite import train as train_mod
 from artdeco_lite.networks import Detailizer, DetailizerConfig
 from artdeco_lite.schedules import CurriculumSchedules
 from artdeco_lite.shapes import simple_shape
 from artdeco_lite.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, load_toy_prior
 from artdeco_lite.train import TrainConfig, coarse_target, render_losses, use_bf16_for
+
+# the modules themselves (``artdeco_lite.render`` is also the name of a function the package re-exports)
+render_mod = importlib.import_module("artdeco_lite.render")
+train_mod = importlib.import_module("artdeco_lite.train")
 
 PATHS = ("naive", "fast")
 PHASES = ("cnn_fwd", "render_loss_fwd", "backward", "optimizer")

@@ -35,6 +35,7 @@ from pathlib import Path
 import torch
 
 from artdeco_lite.checkpointing import atomic_torch_save, capture_rng_state, load_checkpoint, restore_rng_state
+from artdeco_lite.prior_training import train_step, world_tensors
 from artdeco_lite.text import Tokenizer
 from artdeco_lite.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, ToyPriorConfig, sample_checksum
 from artdeco_lite.toyworld import load_toy_world
@@ -78,16 +79,10 @@ def load_data(path: Path, num_views: int):
         print(f"[train_toy_prior] no toy world at {path}; generating it into {out} (scripts/make_toy_world.py)")
         subprocess.run([sys.executable, str(ROOT / "scripts" / "make_toy_world.py"), "--seed", "0", "--out", str(out)],
                        check=True)  # train + heldout splits (heldout: the end-of-run evaluation)
-    world = load_toy_world(path)
-    x0 = world.images_float() * 2 - 1  # (G, 4, 3, S, S)
-    c2w = torch.from_numpy(world.c2w).float()  # (G, 4, 4, 4)
-    ids = Tokenizer().encode(list(world.prompts), max_len=ToyPriorConfig.max_tokens)  # (G, L)
-    if num_views == 1:
-        v = x0.shape[1]
-        x0, c2w, ids = x0.flatten(0, 1)[:, None], c2w.flatten(0, 1)[:, None], ids.repeat_interleave(v, 0)
-    elif x0.shape[1] != num_views:
-        raise SystemExit(f"the toy world has {x0.shape[1]} views per group; --num-views must be that or 1")
-    return x0, c2w, ids
+    try:
+        return world_tensors(load_toy_world(path), num_views)
+    except ValueError as exc:
+        raise SystemExit(str(exc).replace("num_views", "--num-views"))
 
 
 def lr_at(step: int, args) -> float:
@@ -98,27 +93,6 @@ def lr_at(step: int, args) -> float:
         return args.lr
     p = min(1.0, (step - args.warmup) / max(1, args.steps - args.warmup))
     return args.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * p)))
-
-
-def train_step(model, ema, opt, batch, gen, p_uncond: float, ema_decay: float) -> float:
-    """One DDPM step on a batch of groups: x0 (b, V, 3, S, S), c2w (b, V, 4, 4), ids (b, L). Returns the loss."""
-    x0, c2w, ids = batch
-    b, v = x0.shape[:2]
-    t = torch.randint(0, model.schedule.num_steps, (b,), generator=gen).repeat_interleave(v)  # one t per group
-    drop = torch.rand(b, generator=gen) < p_uncond
-    ids = torch.where(drop[:, None], torch.zeros_like(ids), ids).repeat_interleave(v, 0)  # (N, L)
-    x0, c2w = x0.flatten(0, 1), c2w.flatten(0, 1)  # group-major (N, ...)
-    eps = torch.randn(x0.shape, generator=gen)
-    pred = model.predict_noise(model.schedule.add_noise(x0, eps, t), t, ids, c2w)
-    loss = (pred - eps).pow(2).mean()
-    opt.zero_grad(set_to_none=True)
-    loss.backward()
-    torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-    opt.step()
-    with torch.no_grad():
-        for (name, p) in model.net.named_parameters():
-            ema[name].lerp_(p.detach(), 1.0 - ema_decay)
-    return loss.item()
 
 
 @torch.no_grad()

@@ -52,26 +52,28 @@ def test_untrained_net_shapes():
     assert judge_features(torch.rand(4, 3, 32, 32), judge=net).shape == (4, net.cfg.feature_dim)
 
 
+N_SHAPES = 4  # held-out shapes per style: two per half of the Render-FID comparison
 needs_judge = pytest.mark.skipif(not JUDGE_PATH.exists(),
                                  reason=f"shipped judge weights {JUDGE_PATH} absent (run scripts/train_judge.py)")
 
 
 @pytest.fixture(scope="module")
 def fresh_heldout():
-    """Each style on two *test-split* coarse shapes (never seen in training), new style seeds, the 4
-    canonical eval views (distance 3, elevation 15) at 64x64 on white: how the detailizer is evaluated."""
+    """Each style on four *test-split* coarse shapes (never seen in training; categories vary), new style
+    seeds, the 4 canonical eval views (distance 3, elevation 15) at 64x64 on white: how the detailizer is
+    evaluated. ``{style: (16, 3, 64, 64)}``, shape-major (views 4j..4j+3 are shape j)."""
     torch.set_num_threads(1)
     gen = torch.Generator().manual_seed(123)
     cams = canonical_views()
     out = {}
     for i, style in enumerate(STYLES):
         views = []
-        for j in range(2):
+        for j in range(N_SHAPES):
             cat = CATEGORIES[(i + 2 * j) % len(CATEGORIES)]
             v = load_coarse_dataset(cat, 16, "test")[(3 * i + j) % 40]
             d, a = apply_style(style, v, 4, seed=1000 + 10 * i + j)
             views.append(render_styled(d, a, cams, gen, size=64, render_res=64, n_samples=64, background=None)[0])
-        out[style] = torch.cat(views)  # (8, 3, 64, 64)
+        out[style] = torch.cat(views)  # (4 * N_SHAPES, 3, 64, 64)
     return out
 
 
@@ -93,7 +95,16 @@ def test_shipped_judge_style_score_prefers_the_right_prompt_and_fid_orders_sets(
     wrong = [style_score(v, f"a {STYLES[(i + 1) % len(STYLES)]} table", judge)
              for i, v in enumerate(fresh_heldout.values())]
     assert np.mean(right) > 4 * np.mean(wrong)
-    b = fresh_heldout["brick"]
-    same = render_fid(b[:4], b[4:], judge)  # brick vs brick (two different shapes)
-    other = min(render_fid(b[:4], v[4:], judge) for s, v in fresh_heldout.items() if s != "brick")
-    assert same < other
+    # Render-FID: every style's set A (shapes 0-1, 8 views) is closer to the same style's set B (shapes 2-3,
+    # other shapes and categories) than to any other style's set B. Each half spans >= 2 shapes: with one
+    # shape per set (4 views) the shape, not the style, dominates the judge features, and FID over 4 samples
+    # in D = 128 is mostly noise (brick vs brick came out above brick vs wooden).
+    half = 2 * 4
+    fid = np.array([[render_fid(a[:half], b[half:], judge) for b in fresh_heldout.values()]
+                    for a in fresh_heldout.values()])  # (styles of A, styles of B)
+    same = np.diag(fid)
+    other = np.where(np.eye(len(STYLES), dtype=bool), np.inf, fid).min(1)
+    worst = int(np.argmin(other / same))
+    assert (same < other).all(), (f"{STYLES[worst]}: same-style FID {same[worst]:.1f} >= nearest other style "
+                                  f"{other[worst]:.1f}")
+    assert np.median(other / same) > 2.0, f"same/other FID ratios {np.round(other / same, 2)}"
