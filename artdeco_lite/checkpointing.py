@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["capture_rng_state", "restore_rng_state", "atomic_torch_save", "training_state", "load_checkpoint",
-           "check_resumable"]
+__all__ = ["capture_rng_state", "restore_rng_state", "atomic_write", "atomic_torch_save", "training_state",
+           "load_checkpoint", "check_resumable"]
 
 
 def capture_rng_state(generator: torch.Generator) -> dict:
@@ -47,20 +47,36 @@ def restore_rng_state(state: dict, generator: torch.Generator) -> None:
     random.setstate((version, tuple(internal), gauss))
 
 
-def atomic_torch_save(payload: dict, path) -> Path:
-    """``torch.save(payload, path)`` via a temporary file in the same folder + ``os.replace`` (atomic)."""
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write(path, write) -> Path:
+    """Write a file atomically: ``write(tmp)`` fills a temporary file in ``path``'s folder, then ``os.replace``.
+
+    A reader never sees a partial file, and on any error the temporary file is removed. The file gets the usual
+    permissions (0666 minus the umask), not mkstemp's 0600.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=path.suffix)
     os.close(fd)
     try:
-        torch.save(payload, tmp)
+        write(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
     return path
+
+
+def atomic_torch_save(payload: dict, path) -> Path:
+    """``torch.save(payload, path)`` via :func:`atomic_write` (temporary file in the same folder + ``os.replace``)."""
+    return atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
 
 def load_checkpoint(path, required=("model", "optimizer", "step", "rng", "history", "config")) -> dict:

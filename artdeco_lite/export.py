@@ -22,11 +22,11 @@ of :mod:`artdeco_lite.voxels` (index i -> ``-1 + (i + 0.5) * 2 / K``) and clampe
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .checkpointing import atomic_write
 from .metrics import OCCUPANCY_THRESHOLD, _check_density
 
 __all__ = ["EXPORT_THRESHOLD", "MESH_FORMATS", "density_to_mesh", "export_mesh", "check_mesh_suffix"]
@@ -133,27 +133,9 @@ def check_mesh_suffix(path) -> str:
     return MESH_FORMATS[suffix]
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def write_atomic(path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` via a temporary file in the same folder + ``os.replace`` (never a partial file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=path.suffix)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; give the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
+    """Write ``data`` to ``path`` atomically (:func:`artdeco_lite.checkpointing.atomic_write`: never a partial file)."""
+    return atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
 
 
 def export_mesh(density, albedo, path, threshold: float = EXPORT_THRESHOLD, smooth: bool = False):

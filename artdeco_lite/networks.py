@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tempfile
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -31,6 +30,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .checkpointing import atomic_torch_save
 from .voxels import DILATE_MODES, structure_mask_t, validate_voxels
 
 __all__ = ["UpsampleCNN", "DetailizerConfig", "DetailizerOutput", "Detailizer", "receptive_field_of"]
@@ -137,6 +137,7 @@ class Detailizer(nn.Module):
         self.metadata: dict = {}
         self.last_path: str | None = None  # which kernels `detailize` used last ("bf16+channels_last" or "fp32")
         self.last_crop = None  # the coarse box `detailize` ran the CNNs on last ((x0, x1), (y0, y1), (z0, z1)) or None
+        self.last_sparse: bool | None = None  # whether `detailize` evaluated the fine layers only inside the mask
 
     # ------------------------------------------------------------------ differentiable path (trainer)
     def mask(self, v: torch.Tensor) -> torch.Tensor:
@@ -162,7 +163,8 @@ class Detailizer(nn.Module):
 
     # ------------------------------------------------------------------ inference path (editor, demo)
     @torch.inference_mode()
-    def detailize(self, voxels, fast: bool | None = None, crop: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    def detailize(self, voxels, fast: bool | None = None, crop: bool = True,
+                  sparse: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Detailize one coarse grid.
 
         Parameters
@@ -173,11 +175,18 @@ class Detailizer(nn.Module):
             unless ``ARTDECO_DISABLE_BF16=1``). See :mod:`artdeco_lite.fastpath`.
         crop : bool
             Run the CNNs only on the mask's bounding box plus the receptive field (exact inside the mask).
+        sparse : bool or None
+            Evaluate the four fine layers only where the mask's outputs depend on them (exact inside the mask).
+            None: where it pays (see :func:`artdeco_lite.fastpath.run_detailizer`). ``fast=False, crop=False,
+            sparse=False`` is the naive dense fp32 forward.
 
         Returns
         -------
         density : float32 (K, K, K), zero outside the mask
-        albedo : float32 (K, K, K, 3) in [0, 1]  (values outside the crop are 0; they carry no density)
+        albedo : float32 (K, K, K, 3) in [0, 1]  (0 outside what was computed -- the crop, or with ``sparse`` the
+            mask; those voxels carry no density)
+
+        ``self.last_path`` / ``last_crop`` / ``last_sparse`` then say which kernels, crop and evaluation it used.
         """
         from . import fastpath  # local import: fastpath imports this module's names
 
@@ -186,7 +195,7 @@ class Detailizer(nn.Module):
         was_training = self.training
         self.eval()
         try:
-            density, albedo, path = fastpath.run_detailizer(self, v, fast=fast, crop=crop)
+            density, albedo, path = fastpath.run_detailizer(self, v, fast=fast, crop=crop, sparse=sparse)
         finally:
             self.train(was_training)
         self.last_path = path
@@ -209,20 +218,9 @@ class Detailizer(nn.Module):
 
     # ------------------------------------------------------------------ persistence
     def save(self, path, **metadata) -> None:
-        """Write {config, state_dict, metadata} atomically (temporary file + os.replace)."""
-        path = os.fspath(path)
-        payload = {"config": dataclasses.asdict(self.config), "state_dict": self.state_dict(),
-                   "metadata": {**self.metadata, **metadata}}
-        d = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp_", suffix=".pt")
-        os.close(fd)
-        try:
-            torch.save(payload, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-            raise
+        """Write {config, state_dict, metadata} atomically (:func:`artdeco_lite.checkpointing.atomic_torch_save`)."""
+        atomic_torch_save({"config": dataclasses.asdict(self.config), "state_dict": self.state_dict(),
+                           "metadata": {**self.metadata, **metadata}}, path)
 
     @classmethod
     def load(cls, path, map_location="cpu") -> "Detailizer":

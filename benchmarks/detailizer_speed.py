@@ -1,12 +1,27 @@
-"""Feed-forward detailization speed: naive dense fp32 vs the fast path (bf16 + channels_last_3d + exact crop).
+"""Feed-forward detailization speed: the naive dense fp32 forward vs the fast path, in one run (issue 7, goal 1).
 
-    .venv/bin/python benchmarks/detailizer_speed.py            # k in (16, 32), widths 8, 16, 64 (w=64 naive: ~30+ s)
-    .venv/bin/python benchmarks/detailizer_speed.py --quick    # skip the w=64, k=32 dense fp32 run
-    .venv/bin/python benchmarks/detailizer_speed.py --accuracy # + max |fast - naive| density and Strict-IoU agreement
+    .venv/bin/python benchmarks/detailizer_speed.py              # 16^3 and 32^3 at w=8, 32^3 at w=64 (~3-5 min)
+    .venv/bin/python benchmarks/detailizer_speed.py --quick      # no w=64 naive timing, no w=64 accuracy (~1 min)
+    .venv/bin/python benchmarks/detailizer_speed.py --threads 2 --configs 32:64 --no-accuracy
 
-Each (k, width, path) runs in a fresh subprocess, so the peak-memory column (ru_maxrss of that process) belongs
-to that row alone. Times are the median of ``--repeats`` runs after one warm-up (w=64 at k=32 naive: one run, no
-warm-up). The input is ``shapes.simple_shape(<category>, k)`` with random (seeded) weights.
+``naive`` = ``det.detailize(v, fast=False, crop=False, sparse=False)``: both CNNs dense in fp32 on the whole grid.
+``dense`` = ``det.detailize(v, sparse=False)``: the fast kernels and crop, but dense fine layers (the lever
+before this one; shows what the sparse fine layers add). ``fast`` = ``det.detailize(v)`` (all automatic):
+bf16 kernels + channels_last_3d where the CPU has native bf16
+(else fp32, see ``fastpath.describe()``), the CNNs on the mask's bounding box + receptive field, and at widths
+>= ``fastpath.SPARSE_MIN_WIDTH`` the four fine layers evaluated only where the mask's outputs depend on them.
+The timed call is the whole public call (numpy in, masking, both networks, numpy out).
+
+Each (config, path) row runs in a fresh subprocess, so its peak-memory column (``ru_maxrss``: weights, imports
+and activations) belongs to it alone. Times are medians of ``--repeats`` calls after one warm-up, reported as
+process CPU time (with one thread: the work done, robust to other jobs on the machine) and wall time. The
+dense fp32 forward at w=64, 32^3 takes ~30 s: it runs once, without warm-up.
+
+Accuracy (fast vs naive, same weights): max |density difference| (absolute and relative to the density's max),
+max |albedo difference| inside the mask, and Strict-IoU (metrics.strict_iou) of both against the input. The
+weights are random (``torch.manual_seed(0)``, PyTorch's default init), so the density is ~softplus(0) = 0.69 and
+never reaches the paper's threshold 30; Strict-IoU is taken at the naive density's median inside the mask
+instead, where half the mask's voxels are occupied; ``flips`` counts the fine voxels whose occupancy differs.
 """
 from __future__ import annotations
 
@@ -16,103 +31,178 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
 
-SLOW = (32, 64)  # (k, width) whose dense fp32 run takes tens of seconds on 2 cores
+GOAL_S = 1.0  # issue 7: w=64, 32^3 -> 128^3 under one second
+NAIVE = dict(fast=False, crop=False, sparse=False)
+PATHS = {"naive": NAIVE, "dense": dict(sparse=False), "fast": {}}  # dense: auto kernels + crop, no sparse layers
+CATEGORIES = ("chair", "table", "animal", "building", "cake")
 
 
-def worker(k: int, width: int, path: str, repeats: int, category: str, accuracy: bool) -> dict:
+def _setup(width: int, threads: int):
+    import torch
+
+    from artdeco_lite.networks import Detailizer
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    return Detailizer(width=width).eval()
+
+
+def _compare(density, albedo, ref_d, ref_a, v) -> dict:
+    """Fast (density, albedo) vs the naive ones on input v."""
+    from artdeco_lite.metrics import strict_iou
+    from artdeco_lite.voxels import structure_mask
+
+    mask = structure_mask(v)
+    thr = float(np.median(ref_d[mask]))
+    flips = float(((density > thr) != (ref_d > thr))[mask].mean())  # fine voxels whose occupancy changes
+    return dict(max_abs_diff=float(np.abs(density - ref_d).max()), density_max=float(ref_d.max()), flips=flips,
+                albedo_diff=float(np.abs(albedo - ref_a)[mask].max()), threshold=thr,
+                siou_naive=strict_iou(ref_d, v, thr), siou_fast=strict_iou(density, v, thr))
+
+
+def worker(k: int, width: int, path: str, repeats: int, threads: int, category: str, ref: str) -> dict:
+    """Time one (k, width, path) row; the naive row saves its output to ``ref``, the fast row compares with it."""
     import torch
 
     from artdeco_lite import fastpath
-    from artdeco_lite.metrics import OCCUPANCY_THRESHOLD, strict_iou, voxelize_density
-    from artdeco_lite.networks import Detailizer
     from artdeco_lite.shapes import simple_shape
 
-    torch.manual_seed(0)
-    det = Detailizer(width=width).eval()
+    det = _setup(width, threads)
     v = simple_shape(category, k)
-    kw = dict(fast=False, crop=False) if path == "naive" else dict(fast=None, crop=True)
-    slow = path == "naive" and (k, width) == SLOW
+    kw = PATHS[path]
+    slow = path != "fast" and width >= 32 and k >= 32
     if not slow:
-        det.detailize(v, **kw)  # warm-up: allocations, oneDNN kernel selection
-    times = []
+        det.detailize(v, **kw)  # warm-up: allocations, oneDNN kernel selection, the fast path's weight cache
+    wall, cpu = [], []
     for _ in range(1 if slow else repeats):
-        t = time.perf_counter()
-        density, _ = det.detailize(v, **kw)
-        times.append(time.perf_counter() - t)
-    row = dict(k=k, width=width, path=path, kernels=det.last_path, crop=det.last_crop, ms=1000 * float(np.median(times)),
-               runs=len(times), threads=torch.get_num_threads(), peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-               params=det.num_parameters(), describe=fastpath.describe())
-    if accuracy and path == "fast":
-        ref, _ = det.detailize(v, fast=False, crop=False)
-        thr = OCCUPANCY_THRESHOLD
-        if ref.max() <= thr:  # untrained weights never reach 30: use the naive density's median inside the mask
-            thr = float(np.median(ref[ref > 0]))
-        occ_fast, occ_ref = voxelize_density(density, k, thr), voxelize_density(ref, k, thr)
-        union = (occ_fast | occ_ref).sum()
-        row.update(max_abs_diff=float(np.abs(density - ref).max()), density_max=float(ref.max()), threshold=thr,
-                   iou_fast_vs_naive=float((occ_fast & occ_ref).sum() / max(union, 1)),
-                   strict_iou_fast=strict_iou(density, v, thr), strict_iou_naive=strict_iou(ref, v, thr))
+        w0, c0 = time.perf_counter(), time.process_time()
+        density, albedo = det.detailize(v, **kw)
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+    row = dict(k=k, width=width, path=path, kernels=det.last_path, sparse=det.last_sparse, crop=det.last_crop,
+               wall_ms=1e3 * float(np.median(wall)), cpu_ms=1e3 * float(np.median(cpu)), runs=len(wall),
+               threads=torch.get_num_threads(), params=det.num_parameters(), describe=fastpath.describe(),
+               peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    if path == "naive":
+        np.savez(ref, density=density, albedo=albedo)
+    elif path == "fast" and os.path.exists(ref):
+        with np.load(ref) as f:
+            row.update(_compare(density, albedo, f["density"], f["albedo"], v))
     return row
 
 
-def run_row(args, k, width, path) -> dict:
-    cmd = [sys.executable, __file__, "--worker", f"{k},{width},{path}", "--repeats", str(args.repeats),
-           "--category", args.category] + (["--accuracy"] if args.accuracy else [])
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
-    return json.loads(out.strip().splitlines()[-1])
+def accuracy_worker(width: int, k: int, threads: int) -> list[dict]:
+    """Fast vs naive on the first test shape of every category."""
+    from artdeco_lite.datasets import load_coarse_dataset
+
+    det = _setup(width, threads)
+    rows = []
+    for cat in CATEGORIES:
+        v = load_coarse_dataset(cat, k, "test")[0]
+        ref_d, ref_a = det.detailize(v, **NAIVE)
+        density, albedo = det.detailize(v)
+        rows.append(dict(category=cat, width=width, k=k, kernels=det.last_path, sparse=det.last_sparse,
+                         **_compare(density, albedo, ref_d, ref_a, v)))
+    return rows
+
+
+def _sub(args, *worker_args) -> dict | list:
+    cmd = [sys.executable, os.path.abspath(__file__), "--threads", str(args.threads), *worker_args]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    if out.returncode:
+        sys.exit(f"worker {worker_args} failed:\n{out.stderr}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _fmt_crop(row) -> str:
+    crop = "full grid" if row["crop"] is None else "x".join(f"{a}:{b}" for a, b in row["crop"])
+    return crop + (" +sparse" if row["sparse"] else "")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ks", default="16,32", help="coarse resolutions (comma separated)")
-    ap.add_argument("--widths", default="8,16,64", help="network widths w (comma separated)")
-    ap.add_argument("--repeats", type=int, default=5, help="timed runs per row (median reported)")
-    ap.add_argument("--category", default="chair", help="shapes.simple_shape category used as input")
-    ap.add_argument("--quick", action="store_true", help="skip the w=64, k=32 dense fp32 run (~30+ s)")
-    ap.add_argument("--accuracy", action="store_true", help="max |fast - naive| density, IoU agreement")
+    ap.add_argument("--configs", default="16:8,32:8,32:64", help="k:width pairs, comma separated")
+    ap.add_argument("--repeats", type=int, default=3, help="timed calls per row (median reported)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads in every worker (default 1)")
+    ap.add_argument("--category", default="chair", help="shapes.simple_shape category timed")
+    ap.add_argument("--quick", action="store_true", help="skip the w>=32, k>=32 naive timing and the w=64 accuracy")
+    ap.add_argument("--no-accuracy", action="store_true", help="skip the accuracy table on test shapes")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--accuracy-worker", help=argparse.SUPPRESS)
+    ap.add_argument("--ref", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
         k, w, path = args.worker.split(",")
-        print(json.dumps(worker(int(k), int(w), path, args.repeats, args.category, args.accuracy)))
+        print(json.dumps(worker(int(k), int(w), path, args.repeats, args.threads, args.category, args.ref)))
+        return 0
+    if args.accuracy_worker:
+        w, k = map(int, args.accuracy_worker.split(","))
+        print(json.dumps(accuracy_worker(w, k, args.threads)))
         return 0
 
+    load0 = os.getloadavg()
+    configs = [tuple(map(int, c.split(":"))) for c in args.configs.split(",")]
     rows = []
-    for k in map(int, args.ks.split(",")):
-        for w in map(int, args.widths.split(",")):
-            naive = None if args.quick and (k, w) == SLOW else run_row(args, k, w, "naive")
-            fast = run_row(args, k, w, "fast")
-            rows.append((naive, fast))
-    print(rows[0][1]["describe"])
-    print(f"input: simple_shape({args.category!r}, k); random weights (seed 0); median of {args.repeats} runs\n")
-    head = f"{'k->K':>8} {'w':>3} {'params':>10} {'naive fp32 ms':>14} {'fast ms':>9} {'speed-up':>8} " \
-           f"{'kernels':>18} {'crop (coarse)':>24} {'threads':>7} {'peak MB n/f':>12}"
-    if args.accuracy:
-        head += f" {'max|diff|':>10} {'IoU f/n':>7} {'S-IoU f':>7} {'S-IoU n':>7}"
-    print(head)
-    for naive, fast in rows:
-        n_ms = f"{naive['ms']:.1f}" + ("*" if naive["runs"] == 1 else "") if naive else "skipped"
-        ratio = f"{naive['ms'] / fast['ms']:.1f}x" if naive else "-"
-        crop = "full grid" if fast["crop"] is None else "x".join(f"{a}:{b}" for a, b in fast["crop"])
-        mem = f"{naive['peak_mb']:.0f}/" if naive else "-/"
-        line = (f"{fast['k']:>3}->{4 * fast['k']:<4} {fast['width']:>3} {fast['params']:>10,} {n_ms:>14} "
-                f"{fast['ms']:>9.1f} {ratio:>8} {fast['kernels']:>18} {crop:>24} {fast['threads']:>7} "
-                f"{mem + format(fast['peak_mb'], '.0f'):>12}")
-        if args.accuracy:
-            line += (f" {fast['max_abs_diff']:>10.2e} {fast['iou_fast_vs_naive']:>7.3f} "
-                     f"{fast['strict_iou_fast']:>7.3f} {fast['strict_iou_naive']:>7.3f}")
-        print(line)
-    if any(n and n["runs"] == 1 for n, _ in rows):
-        print("\n* one run only (dense fp32 at this size takes tens of seconds)")
-    print(f"load average at the end: {' '.join(f'{x:.1f}' for x in os.getloadavg())} (timings are only meaningful on an idle machine)")
-    if args.accuracy:
-        print(f"IoU f/n: IoU of fast vs naive occupancy after threshold + max-pool to k (threshold 30, or the naive "
-              f"density's median inside the mask for untrained weights, thr={rows[0][1]['threshold']:.3g} in row 1); "
-              f"S-IoU: Strict-IoU against the input.")
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, w in configs:
+            ref = os.path.join(tmp, f"naive_{k}_{w}.npz")
+            base = [f"--repeats={args.repeats}", f"--category={args.category}", f"--ref={ref}"]
+            skip = args.quick and w >= 32 and k >= 32
+            naive = None if skip else _sub(args, f"--worker={k},{w},naive", *base)
+            dense = None if skip or w < 16 else _sub(args, f"--worker={k},{w},dense", *base)  # w < 16: = fast
+            rows.append((naive, dense, _sub(args, f"--worker={k},{w},fast", *base)))
+    acc = [dict(f, category=f"{args.category}", k=f["k"]) for *_, f in rows if "max_abs_diff" in f]  # timed inputs
+    if not args.no_accuracy:
+        for w in sorted({w for _, w in configs} - ({64} if args.quick else set())):
+            acc += _sub(args, f"--accuracy-worker={w},16")
+
+    clock = "CPU" if args.threads == 1 else "wall"
+    key = "cpu_ms" if args.threads == 1 else "wall_ms"
+    print(rows[0][-1]["describe"])
+    print(f"input: simple_shape({args.category!r}, k); random weights (seed 0); median of {args.repeats} calls "
+          f"after one warm-up; {args.threads} thread(s); headline = {clock} time\n")
+    print(f"{'k->K':>8} {'w':>3} {'params':>10} | {'naive fp32 ms':>13} {'(wall)':>8} | {'dense ms':>8} | "
+          f"{'fast ms':>8} {'(wall)':>8} "
+          f"{'speed-up':>8} | {'fast kernels':>18} {'fast crop':>22} | {'peak MB n/f':>11} {'max|dd|/max':>11}")
+    for naive, dense, fast in rows:
+        d_ms = f"{dense[key]:.0f}" + ("*" if dense["runs"] == 1 else "") if dense else "-"
+        n_ms = f"{naive[key]:.0f}" + ("*" if naive["runs"] == 1 else "") if naive else "skipped"
+        n_wall = f"{naive['wall_ms']:.0f}" if naive else "-"
+        ratio = f"{naive[key] / fast[key]:.1f}x" if naive else "-"
+        mem = (f"{naive['peak_mb']:.0f}" if naive else "-") + f"/{fast['peak_mb']:.0f}"
+        diff = f"{fast['max_abs_diff'] / fast['density_max']:.1e}" if "max_abs_diff" in fast else "-"
+        print(f"{fast['k']:>3}->{4 * fast['k']:<4} {fast['width']:>3} {fast['params']:>10,} | {n_ms:>13} {n_wall:>8} | "
+              f"{d_ms:>8} | {fast[key]:>8.1f} {fast['wall_ms']:>8.1f} {ratio:>8} | {fast['kernels']:>18} "
+              f"{_fmt_crop(fast):>22} | "
+              f"{mem:>11} {diff:>11}")
+    print("dense = fast kernels + crop but dense fine layers ('-': same as fast below w=16); speed-up = naive / fast")
+    if any(r and r["runs"] == 1 for n, d, _ in rows for r in (n, d)):
+        print("* one call only, no warm-up (tens of seconds at this size)")
+    if acc:
+        print(f"\naccuracy, fast vs naive: the timed inputs, then the first test shape of each category at k=16 "
+              f"(Strict-IoU at the naive density's median inside the mask):")
+        print(f"{'shape':>9} {'k':>3} {'w':>3} {'kernels':>18} {'sparse':>6} {'max|dd|':>9} {'/max':>8} "
+              f"{'max|da| in mask':>15} "
+              f"{'S-IoU naive':>11} {'S-IoU fast':>10} {'equal':>5} {'flips':>8}")
+        for r in acc:
+            print(f"{r['category']:>9} {r['k']:>3} {r['width']:>3} {r['kernels']:>18} {str(r['sparse']):>6} "
+                  f"{r['max_abs_diff']:>9.2e} {r['max_abs_diff'] / r['density_max']:>8.1e} {r['albedo_diff']:>15.2e} "
+                  f"{r['siou_naive']:>11.4f} {r['siou_fast']:>10.4f} {str(r['siou_naive'] == r['siou_fast']):>5} "
+                  f"{r['flips']:>8.1e}")
+        print("flips: fraction of the mask's fine voxels whose occupancy (density > threshold) differs, fast vs naive")
+    goal = [f for *_, f in rows if f["width"] == 64 and f["k"] == 32]
+    if goal:
+        t = goal[0][key] / 1e3
+        print(f"\ngoal 1: w=64, 32^3 -> 128^3 in < {GOAL_S:.0f} s ({clock} time, {args.threads} thread(s)): "
+              f"{'MET' if t < GOAL_S else 'NOT MET'} ({t:.2f} s)")
+    print(f"load average before / after: {' '.join(f'{x:.1f}' for x in load0)} / "
+          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} cores "
+          f"(other jobs inflate wall time; with 1 thread the CPU-time ratio is the robust number)")
     return 0
 
 

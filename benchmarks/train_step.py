@@ -17,15 +17,21 @@ Paths (same shape, seeds, cameras, t and noise):
 * ``fast``   -- what ``train_detailizer`` does: bf16 autocast + channels_last_3d weights/input where the CPU has
   native bf16 (``use_bf16_for``; see ``fastpath.describe()``), renderer with empty-space skipping (default).
 
+Phases (CPU seconds): ``cnn_fwd`` both CNNs + mask; ``render_fwd`` the renderer calls (fields + coarse mask);
+``prior_fwd`` the prior's CFG forward (``predict_noise_cfg``, identical in both paths); ``loss_rest`` the rest of
+``render_losses`` (cameras, encoding, SDS and mask losses); ``render_bwd`` the backward until the gradient reaches
+the CNNs' outputs (renderer + losses); ``cnn_bwd`` the rest of the backward (both CNNs); ``optimizer`` AdamW.
+
 The two paths' steps are interleaved (naive, fast, naive, ...) after warm-up so that load changes on a shared
 machine hit both alike. Reported: medians of process CPU time (``time.process_time``; with one thread this is the
 work done, independent of other jobs) and of wall time, a per-phase breakdown, and the peak resident memory of
-each path measured in a fresh subprocess (``ru_maxrss`` after a few steps, minus the RSS after setup).
+each path measured in a fresh subprocess (peak RSS over two steps, reset after setup; minus the RSS after setup).
 
 The trainer has no ``train_step`` function to call (the step lives inline in ``train._train``), so
 :func:`train_step` below composes the same pieces (``Detailizer``, ``coarse_target``, ``render_losses``, AdamW).
 ``render_losses`` always renders with ``skip_empty=True``; the naive path swaps in the dense renderer by
-patching ``artdeco_lite.train.render`` / ``render_coarse_opacity`` for the duration of its steps.
+patching ``artdeco_lite.train.render`` / ``render_coarse_opacity`` for the duration of its steps (both paths go
+through timing wrappers there, see :func:`instrumented`).
 """
 from __future__ import annotations
 
@@ -35,7 +41,6 @@ import functools
 import importlib
 import json
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -56,7 +61,7 @@ render_mod = importlib.import_module("artdeco_lite.render")
 train_mod = importlib.import_module("artdeco_lite.train")
 
 PATHS = ("naive", "fast")
-PHASES = ("cnn_fwd", "render_loss_fwd", "backward", "optimizer")
+PHASES = ("cnn_fwd", "render_fwd", "prior_fwd", "loss_rest", "render_bwd", "cnn_bwd", "optimizer")
 TARGET = 5.0  # issue goal: fast >= 5x faster than naive
 
 
@@ -70,14 +75,26 @@ def load_prior():
 
 
 @contextlib.contextmanager
-def renderer(path: str):
-    """The naive path renders densely: patch the renderer the trainer's ``render_losses`` calls."""
-    if path == "fast":
-        yield
-        return
-    with mock.patch.object(train_mod, "render", functools.partial(render_mod.render, skip_empty=False)), \
-            mock.patch.object(train_mod, "render_coarse_opacity",
-                              functools.partial(render_mod.render_coarse_opacity, skip_empty=False)):
+def instrumented(path: str, guidance, clock, spent: dict):
+    """Patch what the trainer's ``render_losses`` calls: the naive path renders densely (``skip_empty=False``);
+    both paths add the ``clock`` time of the renderer calls to ``spent["render_fwd"]`` and of the prior's
+    CFG forward to ``spent["prior_fwd"]``."""
+    def timed(fn, key):
+        def wrapper(*a, **kw):
+            t0 = clock()
+            try:
+                return fn(*a, **kw)
+            finally:
+                spent[key] += clock() - t0
+        return wrapper
+
+    dense = path == "naive"
+    rend = functools.partial(render_mod.render, skip_empty=False) if dense else render_mod.render
+    coarse = (functools.partial(render_mod.render_coarse_opacity, skip_empty=False) if dense
+              else render_mod.render_coarse_opacity)
+    with mock.patch.object(train_mod, "render", timed(rend, "render_fwd")), \
+            mock.patch.object(train_mod, "render_coarse_opacity", timed(coarse, "render_fwd")), \
+            mock.patch.object(guidance, "predict_noise_cfg", timed(guidance.predict_noise_cfg, "prior_fwd")):
         yield
 
 
@@ -101,22 +118,33 @@ class Run:
         self.kernels = fastpath.BF16_PATH if self.bf16 else fastpath.FP32_PATH
 
     def train_step(self, step: int, clock) -> dict:
-        """One trainer step (as in ``train._train``); returns the per-phase times of ``clock``."""
-        t = [clock()]
+        """One trainer step (as in ``train._train``); returns the per-phase times of ``clock`` (see PHASES).
+
+        The backward is split where the gradient reaches the CNNs' outputs (hooks on density and albedo):
+        before = render + losses backward, after = both CNNs' backward.
+        """
+        spent = {"render_fwd": 0.0, "prior_fwd": 0.0}
+        t0 = clock()
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             fields = self.model(self.v)
-        t.append(clock())
-        with renderer(self.path):
+        t1 = clock()
+        with instrumented(self.path, self.guidance, clock, spent):
             loss, info, *_ = render_losses(fields.density.float(), fields.albedo.float(), fields.mask,
                                            coarse_target(self.v, fields.mask, self.cfg), self.guidance, self.cond,
                                            self.cfg, self.sched, step, self.gen)
-        t.append(clock())
+        t2 = clock()
+        reached = []
+        for out in (fields.density, fields.albedo):
+            out.register_hook(lambda g: reached.append(clock()))
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
-        t.append(clock())
+        t3 = clock()
         self.opt.step()
-        t.append(clock())
-        return {**dict(zip(PHASES, np.diff(t))), "loss": info["loss"]}
+        t4 = clock()
+        t_cnn = max(reached) if reached else t2
+        return {"cnn_fwd": t1 - t0, "render_fwd": spent["render_fwd"], "prior_fwd": spent["prior_fwd"],
+                "loss_rest": t2 - t1 - spent["render_fwd"] - spent["prior_fwd"], "render_bwd": t_cnn - t2,
+                "cnn_bwd": t3 - t_cnn, "optimizer": t4 - t3, "loss": info["loss"]}
 
 
 def timed_step(run: Run, step: int) -> dict:
@@ -125,16 +153,28 @@ def timed_step(run: Run, step: int) -> dict:
     return {"wall": time.perf_counter() - w0, "cpu": time.process_time() - c0, **phases}
 
 
+def _rss_mb(field: str) -> float:
+    """``VmRSS`` / ``VmHWM`` (peak) of this process from /proc/self/status, in MB."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith(field + ":")) / 1024
+
+
 def memory_worker(path: str, steps: int, threads: int) -> dict:
-    """Peak RSS of one path in this (fresh) process: ru_maxrss after ``steps`` steps minus RSS after setup."""
+    """Memory of one path in this (fresh) process: the peak RSS during ``steps`` steps, and that peak minus the
+    RSS after setup. The peak is reset after setup (``/proc/self/clear_refs`` = 5, Linux), so imports and setup
+    do not hide the steps' own peak."""
     torch.set_num_threads(threads)
     guidance, _ = load_prior()
     run = Run(path, TrainConfig(), guidance)
-    with open("/proc/self/statm") as f:
-        base_mb = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    base_mb = _rss_mb("VmRSS")
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:  # not Linux / not allowed: the peak then includes setup
+        pass
     for s in range(steps):
         run.train_step(s, time.process_time)
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    peak_mb = max(_rss_mb("VmHWM"), base_mb)
     return {"path": path, "peak_mb": peak_mb, "step_mb": peak_mb - base_mb}
 
 
@@ -183,19 +223,23 @@ def main(argv=None) -> int:
           f"{guidance.image_size}x{guidance.image_size} pixel space")
     print(f"threads: {torch.get_num_threads()}; medians of {args.steps} interleaved steps after {args.warmup} "
           f"warm-up step(s) per path\n")
-    print(f"{'path':>6} {'kernels':>18} {'render':>12} {'CPU s/step':>10} {'wall s/step':>11} "
-          + " ".join(f"{ph:>15}" for ph in PHASES) + f" {'peak MB':>8} {'step MB':>8}")
+    print(f"{'path':>6} {'kernels':>18} {'render':>10} {'CPU s/step':>10} {'wall s/step':>11} "
+          + " ".join(f"{ph:>10}" for ph in PHASES) + f" {'peak MB':>8} {'step MB':>8}")
     for p in PATHS:
         r, m = med[p], (mem or {}).get(p)
         rend = "dense" if p == "naive" else "skip_empty"
-        print(f"{p:>6} {runs[p].kernels:>18} {rend:>12} {r['cpu']:>10.3f} {r['wall']:>11.3f} "
-              + " ".join(f"{r[ph]:>15.3f}" for ph in PHASES)
+        print(f"{p:>6} {runs[p].kernels:>18} {rend:>10} {r['cpu']:>10.3f} {r['wall']:>11.3f} "
+              + " ".join(f"{r[ph]:>10.3f}" for ph in PHASES)
               + (f" {m['peak_mb']:>8.0f} {m['step_mb']:>8.0f}" if m else f" {'-':>8} {'-':>8}"))
     ratio_cpu = med["naive"]["cpu"] / med["fast"]["cpu"]
     ratio_wall = med["naive"]["wall"] / med["fast"]["wall"]
     print(f"\nspeed-up fast vs naive: {ratio_cpu:.1f}x CPU time, {ratio_wall:.1f}x wall time "
           f"(per phase, CPU: " + ", ".join(f"{ph} {med['naive'][ph] / max(med['fast'][ph], 1e-9):.1f}x"
                                           for ph in PHASES) + ")")
+    total = sum(med["fast"][ph] for ph in PHASES)
+    print("fast step by phase: " + ", ".join(f"{ph} {100 * med['fast'][ph] / total:.0f}%" for ph in PHASES)
+          + f"; the prior forward alone (same in both paths) caps the ratio at "
+          f"{med['naive']['cpu'] / max(med['fast']['prior_fwd'], 1e-9):.0f}x")
     headline = ratio_cpu if args.threads == 1 else ratio_wall
     print(f"target fast >= {TARGET:.0f}x naive ({'CPU' if args.threads == 1 else 'wall'} time): "
           f"{'MET' if headline >= TARGET else 'NOT MET'} ({headline:.1f}x)")

@@ -59,12 +59,55 @@ def test_a_crop_too_small_would_differ(model):
     assert (d - ref).abs().max() > 1e-4
 
 
+@pytest.mark.parametrize("k, lo, hi", [(16, 2, 9), (16, 0, 16), (24, 14, 22), (24, 0, 0)])
+def test_sparse_equals_dense_inside_mask(model, k, lo, hi):
+    """The fine layers evaluated only where the mask's outputs depend on them (gather + GEMM) = the dense convs."""
+    if hi:
+        v = small_shape(k, lo, hi)
+    else:  # a bar along x near one corner: the crop is not a cube
+        v = np.zeros((k, k, k), bool)
+        v[3:20, 2, 1:3] = True
+        v[3, 2:5, 1] = True
+    d0, a0 = model.detailize(v, fast=False, crop=False)
+    assert model.last_sparse is False
+    d1, a1 = model.detailize(v, fast=False, sparse=True)
+    assert model.last_sparse is True
+    if not hi:
+        assert len({b - a for a, b in model.last_crop}) > 1  # a non-cubic crop
+    mask = structure_mask(v)
+    np.testing.assert_allclose(d1[mask], d0[mask], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(a1[mask], a0[mask], rtol=1e-5, atol=1e-6)
+    assert (d1[~mask] == 0).all() and (a1[~mask] == 0).all()
+
+
+def test_sparse_plan_is_sparse_and_complete():
+    k = 16
+    need = torch.from_numpy(structure_mask(small_shape(k, 2, 9)))
+    plan = fastpath.sparse_plan(need)
+    assert len(plan.out) == int(need.sum())  # exactly the wanted outputs
+    assert len(plan.idx7) < 0.5 * (2 * k + 1) ** 3 and len(plan.idx6) < 0.5 * (2 * k) ** 3  # far from dense
+    assert plan.idx5.shape[1] == plan.idx7.shape[1] == 8 and plan.idx6.shape[1] == 27
+
+
+def test_sparse_is_automatic_at_wide_widths(model):
+    v = small_shape(8, 1, 5)
+    model.detailize(v)
+    assert model.last_sparse is False  # width 4 < SPARSE_MIN_WIDTH: the dense convs win
+    torch.manual_seed(0)
+    wide = Detailizer(width=fastpath.SPARSE_MIN_WIDTH).eval()
+    d, _ = wide.detailize(v)
+    assert wide.last_sparse is True
+    wide.detailize(v, crop=False)
+    assert wide.last_sparse is False  # crop=False alone is the dense reference
+
+
 @pytest.mark.skipif(not torch.ops.mkldnn._is_mkldnn_bf16_supported(), reason="no bf16 kernels on this CPU")
-def test_bf16_close_to_fp32(model):
+@pytest.mark.parametrize("sparse", [False, True])
+def test_bf16_close_to_fp32(model, sparse):
     v = small_shape(16, 2, 12)
     d0, a0 = model.detailize(v, fast=False, crop=False)
-    d1, a1 = model.detailize(v, fast=True)
-    assert model.last_path == fastpath.BF16_PATH
+    d1, a1 = model.detailize(v, fast=True, sparse=sparse)
+    assert model.last_path == fastpath.BF16_PATH and model.last_sparse is sparse
     mask = structure_mask(v)
     assert d0[mask].std() > 0.05  # the outputs really vary, so the comparison means something
     # stated tolerance: bf16 keeps ~3 significant digits; after 9 layers we allow 2% of the density's maximum
@@ -81,6 +124,8 @@ def test_env_switch_forces_fp32(model, monkeypatch):
     assert fastpath.choose_path(True) == fastpath.FP32_PATH
     assert fastpath.choose_path(None) == fastpath.FP32_PATH
     model.detailize(small_shape(8, 1, 5), fast=None)
+    assert model.last_path == fastpath.FP32_PATH
+    model.detailize(small_shape(8, 1, 5), fast=True, sparse=True)  # the switch wins over an explicit request
     assert model.last_path == fastpath.FP32_PATH
     assert "ARTDECO_DISABLE_BF16=1" in fastpath.describe() and "auto path: fp32" in fastpath.describe()
 

@@ -1,0 +1,178 @@
+"""Sparse evaluation of the detailizer's four fine layers: only where the masked outputs depend on them.
+
+Used by :mod:`artdeco_lite.fastpath` (inference only). The density is ``G_d(v) * v_m`` (§3.1) and the albedo only
+matters where there is density, so only outputs inside the structure mask are needed. Each fine layer reaches
+one voxel of its own grid, so walking the layers backwards from the mask (:func:`sparse_plan`) gives the few
+voxels each layer must compute -- 15-30 % of the 64^3 / 128^3 grids for the shipped categories at 32^3.
+:func:`sparse_forward` computes them as gather + GEMM:
+
+* 3^3 conv: gather the 27 input rows of each wanted output ("im2col" on the wanted rows only), one GEMM;
+* 4^3 stride-2 transposed conv (padding 1): output ``o = 2 i - 1 + j`` reads input ``i`` through kernel index
+  ``j``, so each output phase reads just 2 inputs per axis. A *dual cell* n reads the inputs {n-1, n}^3 and
+  yields the 2^3 outputs {2n-1, 2n}^3 with one (8 C) x (8 C') GEMM -- no multiplications by zero taps;
+* last 3^3 conv (1 or 3 channels, too narrow for a GEMM over 27 taps): per-tap contributions ``W_tap x`` of each
+  computed row, then a sum of 27 gathered scalars per output.
+
+Every layer's activations are a (rows + 1, C) matrix whose last row is zero, standing for the convs' zero padding
+and for voxels outside the grid. The result equals the dense forward at the wanted outputs (fp32: to rounding).
+Departure from the paper: none in the maths (an inference implementation detail).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+
+from .voxels import dilate_t
+
+__all__ = ["SparsePlan", "sparse_plan", "sparse_forward"]
+
+_TAPS2 = torch.tensor([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)])  # {0,1}^3, x outermost
+_TAPS3 = torch.tensor([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)])  # 3^3 offsets
+
+
+class SparsePlan(NamedTuple):
+    """Which rows the four fine layers compute and read, for a set of wanted outputs (crop-local indices).
+
+    Each layer's activations are a (rows + 1, C) matrix whose last row is zero (the convs' zero padding).
+    ``idx5``/``idx7``: (N, 8) input rows of each *dual cell* n of a transposed conv (inputs n - 1 + t,
+    t in {0,1}^3); its GEMM row holds the 2^3 output block {2n-1, 2n}^3 (phase p = output row 8 n + p).
+    ``idx6``: (N, 27) input rows of each wanted output of the 3^3 conv; ``idx8``: the same for the last conv, as
+    rows 27 r + tap of its per-tap contributions (see :func:`sparse_forward`). ``out``: (N8, 3) coordinates.
+    """
+
+    idx5: torch.Tensor
+    idx6: torch.Tensor
+    idx7: torch.Tensor
+    idx8: torch.Tensor
+    out: torch.Tensor
+
+
+def _dual(s: torch.Tensor) -> torch.Tensor:
+    """(1,1,D,D,D) wanted outputs of a 4^3 stride-2 transposed conv -> (1,1,D/2+1,..) dual cells that meet them."""
+    return F.max_pool3d(F.pad(s, (1,) * 6), 2)
+
+
+def _table(coords: torch.Tensor, rows: torch.Tensor, dims, zero: int) -> torch.Tensor:
+    """Grid of ``dims`` + 2 (padded by one voxel) holding the row of each computed voxel; ``zero`` elsewhere."""
+    table = torch.full(tuple(int(d) + 2 for d in dims), zero, dtype=torch.long)
+    table[tuple((coords + 1).T)] = rows
+    return table
+
+
+def _children(dual: torch.Tensor, dims) -> torch.Tensor:
+    """Row table of a transposed conv's outputs: row 8 n + p holds voxel 2 dual[n] - taps[p] (kept inside dims)."""
+    fine = (2 * dual[:, None] - _TAPS2[None]).reshape(-1, 3)
+    keep = ((fine >= 0) & (fine < torch.tensor(dims))).all(1)
+    return _table(fine[keep], keep.nonzero()[:, 0], dims, 8 * len(dual))
+
+
+def _gather(table: torch.Tensor, coords: torch.Tensor, taps: torch.Tensor) -> torch.Tensor:
+    """Rows at ``coords + taps`` (each within one voxel of the grid): (N, 3), (T, 3) -> (N, T) long."""
+    _, Py, Pz = table.shape
+    flat = lambda c: (c[..., 0] * Py + c[..., 1]) * Pz + c[..., 2]  # noqa: E731
+    return table.view(-1)[flat(coords + 1)[:, None] + flat(taps)[None]]
+
+
+def sparse_plan(need: torch.Tensor) -> SparsePlan:
+    """The index plan for outputs wanted at ``need`` (bool (4a, 4b, 4c): a crop of a (4k)^3 grid), walking back.
+
+    The last 3^3 conv reads layer 7 at dilate(need); layer 7 (x2 transposed conv) computes the dual cells whose
+    block meets that and reads layer 6 at their 2^3 neighbourhoods; layer 6 (3^3 conv) reads layer 5 at the
+    dilation of that; layer 5 computes dual cells again and reads the (dense) coarse features.
+    """
+    if need.dim() != 3 or any(d % 4 for d in need.shape):
+        raise ValueError(f"need must be a 3D bool grid with sizes divisible by 4; got shape {tuple(need.shape)}")
+    m = need[None, None].float()
+    coarse = tuple(d // 4 for d in need.shape)  # (a, b, c) coarse voxels
+    half = tuple(2 * d for d in coarse)
+    d7 = _dual(dilate_t(m))  # (2a+1, 2b+1, 2c+1)
+    s6 = F.max_pool3d(d7, 2, stride=1)  # (2a, 2b, 2c): dual cell n reads {n-1, n}^3
+    d5 = _dual(dilate_t(s6))  # (a+1, b+1, c+1)
+    c5, c6, c7, c8 = (t[0, 0].nonzero() for t in (d5, s6, d7, m))
+    n4 = coarse[0] * coarse[1] * coarse[2]  # the coarse features are computed everywhere (x-major rows)
+    idx5 = _gather(_table(torch.ones(coarse, dtype=torch.bool).nonzero(), torch.arange(n4), coarse, n4),
+                   c5 - 1, _TAPS2)
+    idx6 = _gather(_children(c5, half), c6, _TAPS3)
+    idx7 = _gather(_table(c6, torch.arange(len(c6)), half, len(c6)), c7 - 1, _TAPS2)
+    idx8 = _gather(_children(c7, need.shape), c8, _TAPS3) * 27 + torch.arange(27)  # rows of the contributions
+    return SparsePlan(idx5, idx6, idx7, idx8, c8)
+
+
+def _convT_matrix(layer: torch.nn.ConvTranspose3d) -> tuple[torch.Tensor, torch.Tensor]:
+    """ConvTranspose3d(C, C', 4, stride 2, padding 1) as a (8 C, 8 C') matrix acting on a dual cell's inputs.
+
+    Output o = 2i - 1 + j reads input i through kernel index j, so output 2n - a (phase a) reads inputs
+    n - 1 + t (t = 0, 1) through j = 3 - a - 2t. Rows are (tap, C), columns (phase, C'), both in _TAPS2 order.
+    """
+    j = torch.tensor([[3, 1], [2, 0]])  # j[a, t]
+    w = layer.weight[:, :, j[:, :, None, None, None, None], j[None, None, :, :, None, None],
+                     j[None, None, None, None]]  # (C, C', a, tx, b, ty, c, tz)
+    c_in, c_out = layer.weight.shape[:2]
+    return w.permute(3, 5, 7, 0, 2, 4, 6, 1).reshape(8 * c_in, 8 * c_out), layer.bias.repeat(8)
+
+
+def _gemm(rows: torch.Tensor, idx: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, slope: float,
+          chunk_bytes: int = 32 << 20) -> torch.Tensor:
+    """LeakyReLU(rows[idx] @ weight + bias), gathering in chunks: (N, T) -> (N + 1, C_out), last row zero."""
+    n, t = idx.shape
+    out = rows.new_empty(n + 1, weight.shape[1])
+    out[n] = 0
+    step = max(1, chunk_bytes // (t * rows.shape[1] * rows.element_size()))
+    for s in range(0, n, step):
+        e = min(s + step, n)
+        cols = rows.index_select(0, idx[s:e].reshape(-1)).view(e - s, t * rows.shape[1])
+        F.leaky_relu_(torch.addmm(bias, cols, weight, out=out[s:e]), slope)
+    return out
+
+
+def _prepared(net, dtype: torch.dtype) -> list:
+    """The weights in the dtype and layouts the sparse forward uses, cached on ``net`` until a parameter changes.
+
+    Coarse convs: (weight, bias) channels_last_3d; fine layers: GEMM matrices (rows (tap, C_in), as _TAPS2/_TAPS3).
+    """
+    key = (dtype, tuple((p.data_ptr(), p._version) for p in net.parameters()))
+    cached = net.__dict__.get("_fastpath_weights")
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    fmt = torch.channels_last_3d if dtype == torch.bfloat16 else torch.contiguous_format
+    with torch.no_grad():
+        prep = [(m.weight.to(dtype).contiguous(memory_format=fmt), m.bias.to(dtype)) for m in net.layers[:5]]
+        convT5, conv6, convT7, conv8 = net.layers[5:]
+        prep.append(_convT_matrix(convT5))
+        prep.append((conv6.weight.permute(2, 3, 4, 1, 0).reshape(-1, conv6.out_channels), conv6.bias))
+        prep.append(_convT_matrix(convT7))
+        prep.append((conv8.weight.permute(1, 2, 3, 4, 0).reshape(conv8.in_channels, -1), conv8.bias.float()))
+        prep[5:] = [(w.to(dtype).contiguous(), b.to(dtype) if i < 3 else b) for i, (w, b) in enumerate(prep[5:])]
+    net.__dict__["_fastpath_weights"] = (key, prep)
+    return prep
+
+
+def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype) -> torch.Tensor:
+    """An :class:`~artdeco_lite.networks.UpsampleCNN` evaluated only at ``plan.out`` (equal to the dense forward there).
+
+    The five coarse convs run densely on ``v``; layers 5-8 as gather + GEMM over the plan's rows.
+
+    Args:
+        net: the network; v: (1, 1, a, b, c) occupancy (the crop); plan: :func:`sparse_plan` of the wanted
+            outputs; dtype: torch.bfloat16 (channels_last_3d, oneDNN bf16 kernels) or torch.float32.
+    Returns:
+        (N8, C_out) float32 pre-activation outputs at ``plan.out``.
+    """
+    prep = _prepared(net, dtype)
+    h = v.to(dtype).contiguous(memory_format=torch.channels_last_3d if dtype == torch.bfloat16 else
+                               torch.contiguous_format)
+    for layer, (w, b) in zip(net.layers[:5], prep[:5]):  # the coarse convs (dilations 1, 2, 2, 1, 1)
+        h = F.leaky_relu_(F.conv3d(h, w, b, padding=layer.padding, dilation=layer.dilation), net.slope)
+    rows = h[0].permute(1, 2, 3, 0).reshape(-1, h.shape[1])  # (k^3, 8w): a view for channels_last
+    rows = torch.cat([rows, rows.new_zeros(1, rows.shape[1])])
+    for idx, (w, b) in zip((plan.idx5, plan.idx6, plan.idx7), prep[5:8]):
+        rows = _gemm(rows, idx, w, b, net.slope)
+        if idx.shape[1] == 8:  # transposed conv: a dual cell's row holds its 8 output voxels
+            rows = rows.view(-1, w.shape[1] // 8)
+    # last conv (C_out = 1 or 3) in scatter form: contrib[r, tap] = W_tap x_r, out[p] = sum_tap contrib[row(p+tap), tap]
+    w, b = prep[8]
+    c_out = w.shape[1] // 27
+    contrib = (rows @ w).view(-1, c_out)
+    return contrib.index_select(0, plan.idx8.view(-1)).view(-1, 27, c_out).float().sum(1) + b
