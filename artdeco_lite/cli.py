@@ -116,7 +116,8 @@ def cmd_train(args) -> int:
         kwargs["categories"] = cats
     if args.steps is not None:
         kwargs["steps"] = args.steps
-    cfg = TrainConfig(**kwargs)  # ValueError on a bad category / step count
+    kwargs.update(_config_overrides(args.set, TrainConfig))
+    cfg = TrainConfig(**kwargs)  # ValueError on a bad category / step count / override value
     guidance = load_toy_prior(args.prior)  # FileNotFoundError (exit 2) if it is missing
     t0 = time.perf_counter()
     det = train_detailizer(cfg, guidance).detailizer
@@ -126,6 +127,23 @@ def cmd_train(args) -> int:
     print(f"wrote {out} ({cfg.steps} steps in {wall:.0f} s); use it with --detailizer {out}, or copy it to "
           f"data/checkpoints/ to list it")
     return 0
+
+
+def _config_overrides(pairs, config_cls) -> dict:
+    """``["guidance_scale=7.5", "mask_dilate=fine"]`` -> {field: value}; values are read as JSON, else as text."""
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(config_cls)}
+    out = {}
+    for pair in pairs or ():
+        key, sep, text = pair.partition("=")
+        if not sep or key not in names:
+            raise UsageError(f"--set wants FIELD=VALUE with a {config_cls.__name__} field; got {pair!r}")
+        try:
+            out[key] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key] = text
+    return out
 
 
 def _slug(text: str) -> str:
@@ -218,6 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="seed (same seed, same result)")
     s.add_argument("--run-dir", default=None, help="folder for previews and the resumable checkpoint.pt")
     s.add_argument("--prior", default=None, help="toy prior file (default: the shipped data/toy_prior/toy_prior.pt)")
+    s.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help="override a TrainConfig field, e.g. --set guidance_scale=7.5 (repeatable)")
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser("evaluate", help="Strict/Loose-IoU, style score and speed on the test split")
@@ -236,8 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true", help="tiny version (< 1 min; writes outputs/reproduce_quick/)")
     s.add_argument("--only", default=None, help="comma-separated run names; replaces them in an existing result")
     s.add_argument("--jobs", type=int, default=1, help="parallel worker processes (1 thread each; default 1)")
-    s.add_argument("--steps", type=int, default=None, help="SDS steps per training run (default 300; quick 6)")
-    s.add_argument("--baseline-steps", type=int, default=None, help="per-shape baseline steps (default 150)")
+    s.add_argument("--steps", type=int, default=None, help="SDS steps per training run (default 300; quick 4)")
+    s.add_argument("--baseline-steps", type=int, default=None, help="per-shape baseline steps (default 300; quick 4)")
     s.add_argument("--out", default=None, help="result folder (default data/results; quick outputs/reproduce_quick)")
     s.add_argument("--prior", default=None, help="multi-view toy prior (default data/toy_prior/toy_prior.pt)")
     s.set_defaults(func=cmd_reproduce)

@@ -31,9 +31,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["ReproduceConfig", "RUNS", "run_reproduce", "evaluation_sets", "format_markdown"]
+__all__ = ["ReproduceConfig", "RUNS", "RESULTS_DIR", "run_reproduce", "evaluation_sets", "table_rows",
+           "format_markdown", "COLUMNS"]
 
-PRIOR_DIR = Path(__file__).resolve().parents[1] / "data" / "toy_prior"
+ROOT = Path(__file__).resolve().parents[1]  # the repository (editable install / checkout)
+PRIOR_DIR, RESULTS_DIR = ROOT / "data" / "toy_prior", ROOT / "data" / "results"
 RUNS = {  # name -> (what it tests, TrainConfig overrides); "baseline" is the per-shape optimisation
     "ours": ("two-stage, multi-view prior, lambda_reg 1e4 -> 10 (= Table 2 row 10^4)", {}),
     "lambda_1e3": ("lambda_reg schedule x 0.1 (starts at 1e3)", {"lambda_reg_scale": 0.1}),
@@ -53,11 +55,13 @@ class ReproduceConfig:
     prompt: str = "a wooden chair"  # toy vocabulary: style "wooden", category "chair"
     category: str = "chair"
     steps: int = 300  # SDS steps per training run (both stages; stage 1 = 30%)
-    baseline_steps: int = 150  # steps of each per-shape optimisation
-    baseline_lr: float = 0.3  # Adam lr of its raw grids: ~lr per step, so density can pass 30 in ~100 steps
+    baseline_steps: int = 300  # steps of each per-shape optimisation: one shape gets a whole training run's budget
+    baseline_lr: float = 3.0  # Adam lr of its raw grids. Adam moves a raw value by <~ lr per step, so below ~1 the
+    # density (softplus) cannot pass the occupancy threshold 30 in 150 steps; 10 saturates the albedo (a sweep
+    # 0.01 / 0.3 / 1 / 3 / 10 on one OOD chair against an early prior checkpoint)
     width: int = 8  # detailizer width (TrainConfig default)
     n_test: int = 10  # complex test chairs (paper: 10 shapes per prompt)
-    n_ood: int = 3  # OOD chairs (n_legs from OOD_LEGS)
+    n_ood: int = 4  # OOD chairs (n_legs cycling through OOD_LEGS); one baseline job each
     seed: int = 0  # every run: the same seed (network init, cameras, noise)
     render_size: int = 64  # training renders (TrainConfig default)
     n_samples: int = 64  # training ray samples (TrainConfig default)
@@ -67,13 +71,13 @@ class ReproduceConfig:
     prior_1view: str = str(PRIOR_DIR / "toy_prior_1view.pt")  # single-view prior (same script, --num-views 1)
     only: tuple[str, ...] | None = None  # run only these RUNS names (merged into an existing result file)
     jobs: int = 1  # parallel worker processes (spawned; 1 thread each)
-    out: str = "data/results"
+    out: str = str(RESULTS_DIR)  # where the result files go
 
     @classmethod
     def quick(cls, **kw) -> "ReproduceConfig":
-        """Tiny version (notebook live rerun): 6 steps per run, 32^2 renders, 2 + 1 shapes."""
-        base = dict(steps=6, baseline_steps=6, n_test=2, n_ood=1, render_size=32, n_samples=32, eval_size=32,
-                    eval_samples=48, out="outputs/reproduce_quick")
+        """Tiny version (notebook live rerun, ~40 s): 4 steps per run, 32^2 renders, 2 + 1 shapes."""
+        base = dict(steps=4, baseline_steps=4, n_test=2, n_ood=1, render_size=32, n_samples=32, eval_size=32,
+                    eval_samples=48, out=str(ROOT / "outputs" / "reproduce_quick"))
         return cls(**{**base, **kw})
 
     def __post_init__(self):
@@ -92,8 +96,7 @@ def evaluation_sets(cfg: ReproduceConfig, k: int = 16) -> dict[str, list[tuple[s
     from .shapes import make_shape
 
     grids, tags = load_coarse_dataset(cfg.category, k, "test"), load_coarse_info(cfg.category, k, "test")["tags"]
-    idx = np.flatnonzero(tags == "complex")[: cfg.n_test]
-    test = [(f"test{i}", grids[i]) for i in idx]
+    test = [(f"test{i}", grids[i]) for i in np.flatnonzero(tags == "complex")[: cfg.n_test]]
     ood = [(f"{n}legs_s{2000 + i}", make_shape(cfg.category, k, seed=2000 + i, complexity="simple", n_legs=n))
            for i, n in enumerate(OOD_LEGS[i % len(OOD_LEGS)] for i in range(cfg.n_ood))]
     return {"test": test, "ood": ood}
@@ -105,8 +108,7 @@ def _score(density, albedo, v, prompt, size, n_samples) -> tuple[dict, torch.Ten
     from .demo import render_views
     from .metrics import structure_scores, style_score
 
-    s = structure_scores(density, v)
-    views = render_views(density, albedo, size, n_samples)
+    s, views = structure_scores(density, v), render_views(density, albedo, size, n_samples)
     return {"strict_iou": s.strict_iou, "loose_iou": s.loose_iou, "style": style_score(views, prompt)}, views
 
 
@@ -145,11 +147,12 @@ def _run_job(job: dict) -> dict:
             views[set_name] = torch.stack(vs)
     curves = {k: [float(f"{h[k]:.4g}") for h in history] for k in ("sds", "reg", "lambda_reg")}  # per step
     return {"name": job["name"], "kind": job["kind"], "wall_s": wall, "eval_s": time.perf_counter() - t0 - wall,
-            "config": job["config"], "curves": curves, "rows": rows, "views": views}
+            "config": dataclasses.asdict(cfg), "curves": curves, "rows": rows, "views": views}  # the full config
 
 
 # --------------------------------------------------------------------------- jobs, reference, merging
 def _jobs(cfg: ReproduceConfig, sets: dict, guidance, guidance_1view) -> list[dict]:
+    """One job per training run (RUNS order: the long ones first), then one per OOD shape for the baseline."""
     base = dict(prompt=cfg.prompt, category=cfg.category, steps=cfg.steps, seed=cfg.seed, width=cfg.width,
                 render_size=cfg.render_size, n_samples=cfg.n_samples, checkpoint_every=0)
     common = dict(eval_size=cfg.eval_size, eval_samples=cfg.eval_samples, baseline_steps=cfg.baseline_steps,
@@ -211,7 +214,7 @@ COLUMNS = [("run", "run", ""), ("test_strict_iou", "S-IoU", ".3f"), ("test_loose
            ("ood_loose_iou", "OOD L-IoU", ".3f"), ("ood_style", "OOD style", ".1f"),
            ("ood_render_fid", "OOD FID", ".1f"), ("s_per_shape", "s/shape", ".3f"), ("train_s", "train s", ".0f"),
            ("s_per_step", "s/step", ".2f")]
-LEGEND = ("test = complex test chairs; OOD = chairs with 3/6/8 legs (never trained on). S-/L-IoU = Strict-/Loose-IoU; "
+LEGEND = ("test = complex test chairs; OOD = chairs with 3, 6 or 8 legs (never trained on). S-/L-IoU = Strict-/Loose-IoU; "
           "style = the toy judge's CLIP-score analogue (chance 12.5); FID = Render-FID analogue against the toy-world "
           "ground truth of the same shapes (judge features; lower is better; small sets, compare within a column); "
           "s/shape = one feed-forward detailization (OOD set), for the baseline its whole per-shape optimisation.")
@@ -259,11 +262,10 @@ def run_reproduce(cfg: ReproduceConfig, guidance=None, guidance_1view=None, comm
     """Run the table (see the module docstring); returns the payload written to ``out/reproduce.json``.
 
     ``guidance`` / ``guidance_1view`` replace the prior files (tests: GaussianGuidance or an untrained prior).
-    A missing single-view prior skips that row; a missing multi-view prior raises FileNotFoundError. With
-    ``cfg.only`` the named runs replace theirs in an existing ``reproduce.json`` in ``cfg.out``.
+    With ``cfg.only`` the named runs replace theirs in an existing ``reproduce.json`` in ``cfg.out``.
     """
     t_start, sets = time.time(), evaluation_sets(cfg)
-    jobs = _jobs(cfg, sets, guidance, guidance_1view)
+    jobs = _jobs(cfg, sets, guidance, guidance_1view)  # a missing 1-view prior skips its row, others raise
     missing = lambda g: g is None or (isinstance(g, str) and not Path(g).is_file())  # noqa: E731
     if any(missing(j["guidance"]) for j in jobs if j["name"] != "single_view"):
         raise FileNotFoundError(f"toy prior not found: {cfg.prior} (train it with scripts/train_toy_prior.py)")

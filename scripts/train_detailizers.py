@@ -36,6 +36,9 @@ SHIPPED = {
 }
 OPTIONAL = {"cake_striped": "a striped cake"}  # trained with --all or --only cake_striped
 ALL = {**SHIPPED, **OPTIONAL}
+# TrainConfig fields the shipped set changes from the defaults (CLI `--set`; each checkpoint's config records them).
+# Found in a quality check of chair_wooden at 400 steps (data/README.md, "Detailizers"): TUNING_NOTE
+TRAIN_SET = {"guidance_scale": 7.5, "mask_dilate": "fine"}
 EVAL_SHAPES = 10  # test shapes per detailizer (the paper evaluates 10 per category), split over its categories
 
 
@@ -43,6 +46,12 @@ def single_thread_env() -> dict:
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
     env.setdefault("PYTHONPATH", str(REPO))
     return env
+
+
+def set_args(args) -> list[str]:
+    """``--set`` pairs for the CLI: TRAIN_SET first, then the command line's own (the CLI lets later ones win)."""
+    pairs = [f"{key}={json.dumps(value)}" for key, value in TRAIN_SET.items()] + list(args.set or ())
+    return [a for pair in pairs for a in ("--set", pair)]
 
 
 # --------------------------------------------------------------------------- one run (in its own subprocess)
@@ -98,6 +107,7 @@ def worker(args) -> int:
     cmd = ["train", "--prompt", ALL[name], "--seed", str(args.seed), "--out", str(path), "--run-dir", str(run_dir)]
     cmd += ["--steps", str(args.steps)] if args.steps is not None else []
     cmd += ["--prior", args.prior] if args.prior else []
+    cmd += set_args(args)
     print("python -m artdeco_lite " + " ".join(f'"{c}"' if " " in c else c for c in cmd), flush=True)
     rc = cli_main(cmd)
     if rc:
@@ -133,6 +143,7 @@ def launch(names, args, command_line: str) -> int:
                    "--out-dir", args.out_dir, "--run-root", args.run_root, "--command-line", command_line]
             cmd += ["--steps", str(args.steps)] if args.steps is not None else []
             cmd += ["--prior", args.prior] if args.prior else []
+            cmd += [a for pair in args.set or () for a in ("--set", pair)]
             log = open(run_root / f"{name}.log", "w")
             running[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=single_thread_env(),
                                               cwd=REPO), log, time.perf_counter())
@@ -190,6 +201,8 @@ def main(argv=None) -> int:
     ap.add_argument("--prior", default=None, help="toy prior file (default: the shipped one)")
     ap.add_argument("--untrained-prior", action="store_true",
                     help="use a random toy prior (testing the script without data/toy_prior/toy_prior.pt)")
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                    help=f"override a TrainConfig field (repeatable; the shipped set uses {TRAIN_SET})")
     ap.add_argument("--summary", action="store_true", help="only print the table of the existing <name>.json")
     ap.add_argument("--worker", choices=sorted(ALL), help=argparse.SUPPRESS)
     ap.add_argument("--command-line", default="", help=argparse.SUPPRESS)

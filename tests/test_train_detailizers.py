@@ -55,3 +55,16 @@ def test_shipped_checkpoints_record_their_run(name):
     rec = json.loads((api.CHECKPOINT_DIR / f"{name}.json").read_text())
     assert rec["eval"]["strict_iou"] == info["eval"]["strict_iou"] and rec["steps"] == info["steps"]
     assert 0 <= rec["eval"]["strict_iou"] <= rec["eval"]["loose_iou"] <= 1
+
+
+def test_cli_train_set_overrides_are_parsed_and_checked(tmp_path, capsys):
+    from artdeco_lite.train import TrainConfig
+
+    got = cli._config_overrides(["guidance_scale=7.5", "mask_dilate=fine", "one_stage=true", "steps=3"], TrainConfig)
+    assert got == {"guidance_scale": 7.5, "mask_dilate": "fine", "one_stage": True, "steps": 3}
+    out = tmp_path / "x.pt"
+    for bad in ("nope=1", "guidance_scale"):
+        rc = cli.main(["train", "--prompt", "a wooden chair", "--out", str(out), "--set", bad])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.startswith("error: --set wants FIELD=VALUE") and not out.exists()
+    assert td.set_args(type("A", (), {"set": ["lr=0.002"]})())[-2:] == ["--set", "lr=0.002"]
