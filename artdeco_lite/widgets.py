@@ -113,11 +113,16 @@ def chair_editing_sequence(k: int = 16) -> list[tuple[str, np.ndarray]]:
 
 
 # --------------------------------------------------------------------------- detailizers
+DEFAULT_DETAILIZER = "chair_wooden"  # shown first: the editor starts from a chair
+
+
 def detailizer_choices() -> list[str]:
-    """Names of the shipped detailizers (``data/checkpoints``), then :data:`UNTRAINED`."""
+    """Names of the shipped detailizers (``data/checkpoints``, :data:`DEFAULT_DETAILIZER` first), then UNTRAINED."""
     from .api import list_detailizers
 
-    return [*list_detailizers(), UNTRAINED]
+    names = list_detailizers()
+    names = sorted(names, key=lambda n: n != DEFAULT_DETAILIZER)  # stable: the rest stay alphabetical
+    return [*names, UNTRAINED]
 
 
 def make_detailizer(choice: str = UNTRAINED, seed: int = 0):
