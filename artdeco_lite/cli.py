@@ -183,7 +183,8 @@ def cmd_demo(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from .reproduce import RUNS, ReproduceConfig, run_reproduce
+    from .reproduce import RUNS, SHIPPED_TRAIN_SET, ReproduceConfig, run_reproduce
+    from .train_config import TrainConfig
 
     if args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1; got {args.jobs}")
@@ -192,12 +193,15 @@ def cmd_reproduce(args) -> int:
         raise UsageError(f"--only takes run names from {list(RUNS)} (comma-separated); got {args.only!r}")
     kw = {k: v for k, v in (("steps", args.steps), ("baseline_steps", args.baseline_steps), ("out", args.out),
                             ("prior", args.prior)) if v is not None}
-    cfg = (ReproduceConfig.quick if args.quick else ReproduceConfig)(only=only, jobs=args.jobs, **kw)
+    train_set = {**SHIPPED_TRAIN_SET, **_config_overrides(args.set, TrainConfig)}
+    TrainConfig(**train_set)  # a bad value fails here, before any work
+    cfg = (ReproduceConfig.quick if args.quick else ReproduceConfig)(only=only, jobs=args.jobs, train_set=train_set,
+                                                                     **kw)
     command = "python -m artdeco_lite reproduce" + "".join(
         f" {flag} {val}" for flag, val in (("--only", args.only), ("--jobs", args.jobs), ("--steps", args.steps),
                                            ("--baseline-steps", args.baseline_steps), ("--out", args.out),
                                            ("--prior", args.prior))
-        if val is not None) + (" --quick" if args.quick else "")
+        if val is not None) + "".join(f" --set {p}" for p in args.set or ()) + (" --quick" if args.quick else "")
     run_reproduce(cfg, command=command)
     print(f"wrote {Path(cfg.out) / 'reproduce.json'} and reproduce.md")
     print((Path(cfg.out) / "reproduce.md").read_text())
@@ -260,6 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--baseline-steps", type=int, default=None, help="per-shape baseline steps (default 300; quick 4)")
     s.add_argument("--out", default=None, help="result folder (default data/results; quick outputs/reproduce_quick)")
     s.add_argument("--prior", default=None, help="multi-view toy prior (default data/toy_prior/toy_prior.pt)")
+    s.add_argument("--set", action="append", metavar="FIELD=VALUE", help="TrainConfig override of every row (on top "
+                   "of the shipped set's guidance_scale=7.5 mask_dilate=none), e.g. --set guidance_scale=50")
     s.set_defaults(func=cmd_reproduce)
     return p
 

@@ -24,7 +24,7 @@ import math
 import platform
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -45,6 +45,8 @@ RUNS = {  # name -> (what it tests, TrainConfig overrides); "baseline" is the pe
     "single_view": ("single-view prior (1 view x 4 groups per step)", {"n_groups": 4}),
     "baseline": ("masked per-shape optimisation, no network (Fig. 8)", {}),
 }
+SHIPPED_TRAIN_SET = {"guidance_scale": 7.5, "mask_dilate": "none"}  # = TRAIN_SET of scripts/train_detailizers.py:
+# with the TrainConfig defaults (CFG 50, one-coarse-voxel dilation) no run's density passes 30 in 300 steps
 OOD_LEGS = (6, 8, 3)  # shapes.knob_space("chair"): OOD examples of n_legs (training draws only 4)
 
 
@@ -60,6 +62,7 @@ class ReproduceConfig:
     # density (softplus) cannot pass the occupancy threshold 30 in 150 steps; 10 saturates the albedo (a sweep
     # 0.01 / 0.3 / 1 / 3 / 10 on one OOD chair against an early prior checkpoint)
     width: int = 8  # detailizer width (TrainConfig default)
+    train_set: dict = field(default_factory=lambda: dict(SHIPPED_TRAIN_SET))  # TrainConfig overrides of every row
     n_test: int = 10  # complex test chairs (paper: 10 shapes per prompt)
     n_ood: int = 4  # OOD chairs (n_legs cycling through OOD_LEGS); one baseline job each
     seed: int = 0  # every run: the same seed (network init, cameras, noise)
@@ -109,7 +112,9 @@ def _score(density, albedo, v, prompt, size, n_samples) -> tuple[dict, torch.Ten
     from .metrics import structure_scores, style_score
 
     s, views = structure_scores(density, v), render_views(density, albedo, size, n_samples)
-    return {"strict_iou": s.strict_iou, "loose_iou": s.loose_iou, "style": style_score(views, prompt)}, views
+    inside = np.asarray(density)[np.asarray(density) > 0]  # why an IoU is 0: how dense the output gets at all
+    return {"strict_iou": s.strict_iou, "loose_iou": s.loose_iou, "style": style_score(views, prompt),
+            "density_p99": float(np.percentile(inside, 99)) if inside.size else 0.0}, views
 
 
 def _run_job(job: dict) -> dict:
@@ -154,7 +159,7 @@ def _run_job(job: dict) -> dict:
 def _jobs(cfg: ReproduceConfig, sets: dict, guidance, guidance_1view) -> list[dict]:
     """One job per training run (RUNS order: the long ones first), then one per OOD shape for the baseline."""
     base = dict(prompt=cfg.prompt, category=cfg.category, steps=cfg.steps, seed=cfg.seed, width=cfg.width,
-                render_size=cfg.render_size, n_samples=cfg.n_samples, checkpoint_every=0)
+                render_size=cfg.render_size, n_samples=cfg.n_samples, checkpoint_every=0, **cfg.train_set)
     common = dict(eval_size=cfg.eval_size, eval_samples=cfg.eval_samples, baseline_steps=cfg.baseline_steps,
                   baseline_lr=cfg.baseline_lr)
     priors = (guidance, guidance_1view) if guidance is not None else (cfg.prior, cfg.prior_1view)
@@ -197,7 +202,7 @@ def _entry(r: dict, ref_views: dict, seed: int) -> dict:
     summary = {}
     for s, rows in r["rows"].items():
         summary[s] = {k: None if rows[0][k] is None else float(np.mean([x[k] for x in rows]))
-                      for k in ("strict_iou", "loose_iou", "style", "ms")}
+                      for k in ("strict_iou", "loose_iou", "style", "ms", "density_p99") if k in rows[0]}
         a, b = r["views"][s].flatten(0, 1), ref_views[s].flatten(0, 1)  # (n * 4, 3, H, W)
         summary[s]["render_fid"] = render_fid(a, b) if r["kind"] != "reference" else 0.0
     train = r["kind"] == "train"

@@ -36,9 +36,13 @@ SHIPPED = {
 }
 OPTIONAL = {"cake_striped": "a striped cake"}  # trained with --all or --only cake_striped
 ALL = {**SHIPPED, **OPTIONAL}
-# TrainConfig fields the shipped set changes from the defaults (CLI `--set`; each checkpoint's config records them).
-# Found in a quality check of chair_wooden at 400 steps (data/README.md, "Detailizers"): TUNING_NOTE
-TRAIN_SET = {"guidance_scale": 7.5, "mask_dilate": "fine"}
+# TrainConfig fields the shipped set changes from the defaults (CLI `--set`; each checkpoint's config records them),
+# from a quality check at 400 steps (data/README.md, "Detailizers"): with the official CFG 50 the toy prior's
+# denoised targets over-saturate (x0_hat in [-11, 6] instead of [-1, 1]) and the chair turned black; with the
+# paper's one-coarse-voxel mask dilation the density filled the whole dilated mask (legs merged into blocks) once
+# lambda_reg reached 10; at lr 1e-3 brick buildings and striped cakes collapsed to black; at lambda_reg 10 (x 1) SDS
+# erased the thin golden animal. CFG 7.5, the official stage-2 mask ("none"), lr 3e-4 and lambda_reg x 10 fix these.
+TRAIN_SET = {"guidance_scale": 7.5, "mask_dilate": "none", "lr": 3e-4, "lambda_reg_scale": 10.0}
 EVAL_SHAPES = 10  # test shapes per detailizer (the paper evaluates 10 per category), split over its categories
 
 

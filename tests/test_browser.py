@@ -149,6 +149,30 @@ def _accept_kernel_dialog(page, wait_ms: int = 5000) -> None:
     page.locator(".jp-Dialog .jp-mod-accept").first.click()
 
 
+def _run_all_cells(page, tries: int = 6) -> None:
+    """Run > Run All Cells. On a loaded machine the first click on the menu bar can land before JupyterLab has
+    wired its menus (the menu does not open), so open the menu again until the item shows up."""
+    for attempt in range(tries):
+        _accept_kernel_dialog(page, wait_ms=500)
+        if attempt % 2 == 0:  # the menu bar: Run > Run All Cells
+            page.locator(".lm-MenuBar-item", has_text=re.compile(r"^Run$")).first.click()
+            item = page.locator(".lm-Menu-item[data-command='notebook:run-all-cells']").first  # label-independent
+        else:  # the command palette (Ctrl+Shift+C), typed
+            page.locator(".jp-Notebook").first.click()
+            page.keyboard.press("Control+Shift+C")
+            page.keyboard.type("Run All Cells")
+            item = page.locator(".lm-CommandPalette-item[data-command='notebook:run-all-cells']").first
+        try:
+            item.wait_for(state="visible", timeout=10_000)
+        except Exception:  # playwright TimeoutError: menu did not open; close whatever is open and retry
+            page.keyboard.press("Escape")
+            page.wait_for_timeout(1000)
+            continue
+        item.click()
+        return
+    raise AssertionError(f"the Run menu never showed 'Run All Cells' in {tries} tries")
+
+
 def test_interactive_notebook_in_chromium(jupyterlab):
     playwright_sync = pytest.importorskip("playwright.sync_api", reason="python package playwright not installed")
     base, token, name, log = jupyterlab
@@ -163,8 +187,7 @@ def test_interactive_notebook_in_chromium(jupyterlab):
                 page.wait_for_selector(".jp-Notebook .jp-Cell", timeout=60_000)
                 _accept_kernel_dialog(page)
                 page.wait_for_function("() => /\\| Idle/.test(document.getElementById('jp-main-statusbar')?.textContent || '')", timeout=60_000, polling=500)
-                page.get_by_role("menuitem", name="Run", exact=True).click()
-                page.get_by_role("menuitem", name="Run All Cells", exact=True).click()
+                _run_all_cells(page)
                 page.wait_for_function(_CELLS_DONE, timeout=RUN_ALL_TIMEOUT_S * 1000, polling=1000)
                 page.wait_for_function("() => [...document.querySelectorAll('.widget-label')]"
                                        ".some(e => e.textContent.startsWith('detailization #'))", timeout=30_000)

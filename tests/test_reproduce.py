@@ -57,6 +57,7 @@ def test_table_has_every_row_with_sane_values(result):
     # the ablation knobs reached the trainer: lambda_reg scaled, one stage, 4 groups of 1 view
     final = {n: e["curves"]["lambda_reg"][-1] for n, e in payload["runs"].items() if e["kind"] == "train"}
     assert final["lambda_0"] == 0 and final["lambda_1e2"] == pytest.approx(final["ours"] * 0.01)
+    assert payload["runs"]["ours"]["config"]["guidance_scale"] == 7.5  # the shipped detailizers' training set
     assert payload["runs"]["one_stage"]["config"]["one_stage"] and payload["runs"]["single_view"]["config"]["n_groups"] == 4
 
 
@@ -110,6 +111,8 @@ def test_config_validation():
     (["--steps", "0"], "steps"),
     (["--prior", "{tmp}/missing.pt"], "prior not found"),
     (["--jobs", "two"], "invalid int"),
+    (["--set", "nope=1"], "--set"),
+    (["--set", "mask_dilate=wide"], "mask_dilate"),
 ])
 def test_cli_bad_input_one_line_exit_2_nothing_written(argv, needle, tmp_path, capsys):
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
