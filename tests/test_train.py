@@ -55,13 +55,7 @@ def eval_mask_loss(det, v):
     return float(mask_loss(r.opacity, m_hat))
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One thread: fast on a shared 2-core machine, and the thread count bit-identical resume assumes."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def test_stage1_run_lowers_mask_loss():
