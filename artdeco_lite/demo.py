@@ -195,13 +195,11 @@ def summarize(name: str, prompt: str, rows: list[dict]) -> dict:
 # --------------------------------------------------------------------------- outputs
 def save_sheet(entries: list[tuple[str, np.ndarray, torch.Tensor]], path: Path, size: int, n_samples: int) -> None:
     """Picture sheet: one row per (title, coarse voxels, views (4, 3, H, W)); columns coarse | 4 views."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global backend switch, nothing left open
 
     n = len(entries)
-    fig, axes = plt.subplots(n, 5, figsize=(5 * 1.6, n * 1.75), squeeze=False)
+    fig = Figure(figsize=(5 * 1.6, n * 1.75))
+    axes = fig.subplots(n, 5, squeeze=False)
     heads = ["coarse (3/4 view)", "0 deg", "90 deg", "180 deg", "270 deg"]
     for r, (title, coarse, views) in enumerate(entries):
         imgs = [render_coarse(coarse, size, n_samples)] + [v.permute(1, 2, 0).numpy() for v in views]
@@ -215,7 +213,6 @@ def save_sheet(entries: list[tuple[str, np.ndarray, torch.Tensor]], path: Path, 
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def live_training(cfg: DemoConfig) -> None:
