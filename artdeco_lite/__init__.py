@@ -12,21 +12,21 @@ The tiny public API (everything else lives in the submodules the notebooks impor
     prior = ad.load_toy_prior()                              # the shipped toy multi-view prior (a Guidance)
     result = ad.train_detailizer(ad.TrainConfig(prompt="a brick chair"), prior)
 
-Visualisation (``artdeco_lite.viz``, ``fieldviz``, ``widgets``) imports pyvista / ipywidgets and is not imported
+Visualisation (``artdeco_lite.ui.viz``, ``fieldviz``, ``widgets``) imports pyvista / ipywidgets and is not imported
 here, so ``import artdeco_lite`` stays light.
 """
 from . import voxels
 from .api import detailizer_info, list_detailizers, load_detailizer
 from .cameras import canonical_views, sample_camera_group
-from .datasets import load_coarse_dataset
+from .toy.datasets import load_coarse_dataset
 from .export import export_mesh
 from .guidance import GaussianGuidance, Guidance
 from .losses import mask_loss, sds_loss
 from .metrics import loose_iou, strict_iou
 from .networks import Detailizer
 from .render import render
-from .shapes import make_shape
-from .toy_prior import ToyMVDiffusion, load_toy_prior
+from .toy.shapes import make_shape
+from .toy.toy_prior import ToyMVDiffusion, load_toy_prior
 from .train import TrainConfig, train_detailizer
 from .voxels import structure_mask
 

@@ -14,10 +14,12 @@ import dataclasses
 import os
 from pathlib import Path
 
+from .paths import data_dir
+
 __all__ = ["DATA_DIR", "CHECKPOINT_DIR", "list_detailizers", "resolve_detailizer", "load_detailizer",
            "detailizer_info"]
 
-DATA_DIR = Path(__file__).resolve().parent.parent / "data"  # the repository's data/ folder
+DATA_DIR = data_dir()  # artdeco_lite.paths: $ARTDECO_DATA_DIR, the installed package, or the checkout's data/
 CHECKPOINT_DIR = DATA_DIR / "checkpoints"  # shipped detailizers: <name>.pt
 
 

@@ -12,7 +12,7 @@ in the [-1, 1]^3 frame (see :mod:`artdeco_lite.voxels`). A fine voxel is occupie
 of threestudio's isosurface code.
 
 Rendering metrics: the paper uses CLIP score and Render-FID with real CLIP / Stable Diffusion; this
-project replaces them by the toy judge's analogues (:mod:`artdeco_lite.judge`), re-exported here as
+project replaces them by the toy judge's analogues (:mod:`artdeco_lite.toy.judge`), re-exported here as
 :func:`style_score` and :func:`render_fid` (imported lazily, so the IoU metrics work without it).
 """
 from __future__ import annotations
@@ -96,15 +96,15 @@ def loose_iou(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> float:
 def style_score(images, prompt: str, **kwargs) -> float:
     """The toy judge's CLIP-score analogue of rendered views ``images`` (N, 3, H, W) for ``prompt``.
 
-    Thin lazy wrapper over :func:`artdeco_lite.judge.style_score`; raises ImportError if the judge is absent.
+    Thin lazy wrapper over :func:`artdeco_lite.toy.judge.style_score`; raises ImportError if the judge is absent.
     """
-    from . import judge
+    from .toy import judge
 
     return float(judge.style_score(images, prompt, **kwargs))
 
 
 def render_fid(a, b, **kwargs) -> float:
     """The toy judge's Render-FID analogue between two image sets (lazy wrapper over :func:`judge.render_fid`)."""
-    from . import judge
+    from .toy import judge
 
     return float(judge.render_fid(a, b, **kwargs))

@@ -16,7 +16,7 @@ Density  v_d = softplus(G_d(v)) * v_m      (§3.1: v'_d in [0, inf), masked by v
 Albedo   v_a = sigmoid(G_a(v))              (§3.1: v_a in [0, 1]^3, not masked, as in the paper)
 
 ``forward`` is the differentiable path the trainer uses; ``detailize`` is the numpy-in / numpy-out inference
-path used by the editor and the demo, which can take the fast path of :mod:`artdeco_lite.fastpath`.
+path used by the editor and the demo, which can take the fast path of :mod:`artdeco_lite.fast.fastpath`.
 """
 from __future__ import annotations
 
@@ -172,12 +172,12 @@ class Detailizer(nn.Module):
         voxels : array_like bool, (k, k, k) indexed [x, y, z]
         fast : bool or None
             True: bf16 autocast + channels_last_3d; False: plain fp32; None: auto (bf16 where the CPU has fast bf16,
-            unless ``ARTDECO_DISABLE_BF16=1``). See :mod:`artdeco_lite.fastpath`.
+            unless ``ARTDECO_DISABLE_BF16=1``). See :mod:`artdeco_lite.fast.fastpath`.
         crop : bool
             Run the CNNs only on the mask's bounding box plus the receptive field (exact inside the mask).
         sparse : bool or None
             Evaluate the four fine layers only where the mask's outputs depend on them (exact inside the mask).
-            None: where it pays (see :func:`artdeco_lite.fastpath.run_detailizer`). ``fast=False, crop=False,
+            None: where it pays (see :func:`artdeco_lite.fast.fastpath.run_detailizer`). ``fast=False, crop=False,
             sparse=False`` is the naive dense fp32 forward.
 
         Returns
@@ -188,7 +188,7 @@ class Detailizer(nn.Module):
 
         ``self.last_path`` / ``last_crop`` / ``last_sparse`` then say which kernels, crop and evaluation it used.
         """
-        from . import fastpath  # local import: fastpath imports this module's names
+        from .fast import fastpath  # local import: fastpath imports this module's names
 
         device = next(self.parameters()).device
         v = torch.from_numpy(validate_voxels(voxels).astype(np.float32))[None, None].to(device)

@@ -33,7 +33,7 @@ from .losses import mask_loss, sds_loss, total_loss
 from .networks import Detailizer, DetailizerConfig
 from .render import render, render_coarse_opacity
 from .schedules import CurriculumSchedules
-from .shapes import simple_shape
+from .toy.shapes import simple_shape
 from .train_config import TrainConfig
 from .voxels import upsample_nearest_t, validate_voxels
 
@@ -109,7 +109,7 @@ def use_bf16_for(cfg: TrainConfig, device: torch.device) -> bool:
         return bool(cfg.bf16)
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported()
-    from .fastpath import choose_path, BF16_PATH
+    from .fast.fastpath import choose_path, BF16_PATH
 
     return choose_path(None) == BF16_PATH
 
@@ -117,7 +117,7 @@ def use_bf16_for(cfg: TrainConfig, device: torch.device) -> bool:
 def _load_shapes(cfg: TrainConfig, shapes) -> torch.Tensor:
     """Stage-2 training set as (S, 1, k, k, k) float: ``shapes`` if given, else load_coarse_dataset per category."""
     if shapes is None:
-        from .datasets import load_coarse_dataset
+        from .toy.datasets import load_coarse_dataset
 
         shapes = np.concatenate([np.asarray(load_coarse_dataset(c, k=cfg.k, split="train"))
                                  for c in cfg.category_list])

@@ -69,8 +69,8 @@ def worker(k: int, width: int, path: str, repeats: int, threads: int, category: 
     """Time one (k, width, path) row; the naive row saves its output to ``ref``, the fast row compares with it."""
     import torch
 
-    from artdeco_lite import fastpath
-    from artdeco_lite.shapes import simple_shape
+    from artdeco_lite.fast import fastpath
+    from artdeco_lite.toy.shapes import simple_shape
 
     det = _setup(width, threads)
     v = simple_shape(category, k)
@@ -98,7 +98,7 @@ def worker(k: int, width: int, path: str, repeats: int, threads: int, category: 
 
 def accuracy_worker(width: int, k: int, threads: int) -> list[dict]:
     """Fast vs naive on the first test shape of every category."""
-    from artdeco_lite.datasets import load_coarse_dataset
+    from artdeco_lite.toy.datasets import load_coarse_dataset
 
     det = _setup(width, threads)
     rows = []

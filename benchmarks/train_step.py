@@ -49,11 +49,11 @@ from unittest import mock
 import numpy as np
 import torch
 
-from artdeco_lite import fastpath
+from artdeco_lite.fast import fastpath
 from artdeco_lite.networks import Detailizer, DetailizerConfig
 from artdeco_lite.schedules import CurriculumSchedules
-from artdeco_lite.shapes import simple_shape
-from artdeco_lite.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, load_toy_prior
+from artdeco_lite.toy.shapes import simple_shape
+from artdeco_lite.toy.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, load_toy_prior
 from artdeco_lite.train import TrainConfig, coarse_target, render_losses, use_bf16_for
 
 # the modules themselves (``artdeco_lite.render`` is also the name of a function the package re-exports)

@@ -12,8 +12,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from artdeco_lite.datasets import DATA_DIR, sha256_of, write_coarse_dataset
-from artdeco_lite.shapes import CATEGORIES
+from artdeco_lite.toy.datasets import DATA_DIR, sha256_of, write_coarse_dataset
+from artdeco_lite.toy.shapes import CATEGORIES
 
 
 def main(argv=None) -> int:

@@ -4,7 +4,7 @@
 
 Writes ``{out}/train.npz`` (coarse train split) and ``{out}/heldout.npz`` (coarse *test* split, seed + 1,
 ``--heldout-groups-per-prompt`` groups) plus ``{out}/meta.json`` (config, sizes, generation time).
-Load with :func:`artdeco_lite.toyworld.load_toy_world`. Not shipped (tens of MB); deterministic given the seed
+Load with :func:`artdeco_lite.toy.toyworld.load_toy_world`. Not shipped (tens of MB); deterministic given the seed
 (and the same torch/numpy build).
 """
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from artdeco_lite.toyworld import DEFAULT_DIR, ToyWorldConfig, make_toy_world, save_toy_world
+from artdeco_lite.toy.toyworld import DEFAULT_DIR, ToyWorldConfig, make_toy_world, save_toy_world
 
 
 def main(argv=None) -> None:

@@ -5,9 +5,9 @@
     python scripts/train_detailizers.py --summary                # the table of the trained set (from the JSONs)
 
 Each detailizer trains in its own subprocess (``--jobs`` at a time, one torch thread each) through the CLI's
-``python -m artdeco_lite train`` (:func:`artdeco_lite.cli.cmd_train`: config, prompt, categories, k, steps, seed
+``python -m artdeco_lite train`` (:func:`artdeco_lite.apps.cli.cmd_train`: config, prompt, categories, k, steps, seed
 and wall time go into the checkpoint's metadata). The same subprocess then evaluates it on the category's coarse
-*test* split (:func:`artdeco_lite.demo.evaluate_detailizer`: Strict-/Loose-IoU, the toy judge's style score,
+*test* split (:func:`artdeco_lite.apps.demo.evaluate_detailizer`: Strict-/Loose-IoU, the toy judge's style score,
 ms per detailization) and writes the result into the metadata (``eval``) and next to it as ``<name>.json``.
 Previews, the resumable ``checkpoint.pt`` and the log of each run go to ``--run-root/<name>/``.
 
@@ -27,7 +27,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))  # run from a checkout without installing
 
-# name -> prompt; the categories come from the prompt (artdeco_lite.text.prompt_categories: furniture = chair + table)
+# name -> prompt; the categories come from the prompt (artdeco_lite.toy.text.prompt_categories: furniture = chair + table)
 SHIPPED = {
     "chair_wooden": "a wooden chair",
     "building_brick": "a brick building",
@@ -64,7 +64,7 @@ def evaluate(path: Path, n_shapes: int = EVAL_SHAPES) -> dict:
     import numpy as np
 
     from artdeco_lite.api import load_detailizer
-    from artdeco_lite.demo import evaluate_detailizer, judge_missing, summarize, test_shapes
+    from artdeco_lite.apps.demo import evaluate_detailizer, judge_missing, summarize, test_shapes
 
     det = load_detailizer(path)
     meta = det.metadata
@@ -102,7 +102,7 @@ def worker(args) -> int:
     """Train one detailizer with the CLI, evaluate it, store the eval in its metadata and ``<name>.json``."""
     import torch
 
-    from artdeco_lite.cli import main as cli_main
+    from artdeco_lite.apps.cli import main as cli_main
     from artdeco_lite.networks import Detailizer
 
     torch.set_num_threads(1)
@@ -184,7 +184,7 @@ def untrained_prior(path: Path) -> str:
     """Save a randomly initialised toy prior (seed 0) to ``path`` for an end-to-end test of this script."""
     import torch
 
-    from artdeco_lite.toy_prior import ToyMVDiffusion
+    from artdeco_lite.toy.toy_prior import ToyMVDiffusion
 
     torch.manual_seed(0)
     ToyMVDiffusion().save(path, note="UNTRAINED: for testing scripts/train_detailizers.py only")

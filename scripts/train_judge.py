@@ -1,4 +1,4 @@
-"""Train the toy judge (artdeco_lite.judge) on single toy-world renders; ship the weights in data/judge/.
+"""Train the toy judge (artdeco_lite.toy.judge) on single toy-world renders; ship the weights in data/judge/.
 
     python scripts/make_toy_world.py --seed 0            # once: outputs/toyworld/{train,heldout}.npz
     python scripts/train_judge.py --seed 0 --epochs 6     # -> data/judge/judge.pt + judge_report.json
@@ -21,10 +21,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from artdeco_lite.judge import JUDGE_PATH, JudgeConfig, JudgeNet, save_judge
-from artdeco_lite.shapes import CATEGORIES
-from artdeco_lite.styles import STYLES
-from artdeco_lite.toyworld import DEFAULT_DIR, load_toy_world
+from artdeco_lite.toy.judge import JUDGE_PATH, JudgeConfig, JudgeNet, save_judge
+from artdeco_lite.toy.shapes import CATEGORIES
+from artdeco_lite.toy.styles import STYLES
+from artdeco_lite.toy.toyworld import DEFAULT_DIR, load_toy_world
 
 
 def views_of(world, drop_group_prompts: bool = True):

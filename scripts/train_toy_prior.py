@@ -1,4 +1,4 @@
-"""Train the toy multi-view prior (artdeco_lite.toy_prior) on the toy world; ship its EMA weights.
+"""Train the toy multi-view prior (artdeco_lite.toy.toy_prior) on the toy world; ship its EMA weights.
 
     python scripts/make_toy_world.py --seed 0 --out outputs/toyworld          # once (done here if missing)
     python scripts/train_toy_prior.py --seed 0 --steps 8000 --max-minutes 60   # -> data/toy_prior/toy_prior.pt
@@ -35,10 +35,10 @@ from pathlib import Path
 import torch
 
 from artdeco_lite.checkpointing import atomic_torch_save, capture_rng_state, load_checkpoint, restore_rng_state
-from artdeco_lite.prior_training import train_step, world_tensors
-from artdeco_lite.text import Tokenizer
-from artdeco_lite.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, ToyPriorConfig, sample_checksum
-from artdeco_lite.toyworld import load_toy_world
+from artdeco_lite.toy.prior_training import train_step, world_tensors
+from artdeco_lite.toy.text import Tokenizer
+from artdeco_lite.toy.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, ToyPriorConfig, sample_checksum
+from artdeco_lite.toy.toyworld import load_toy_world
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -226,7 +226,7 @@ def write_sample_grid(model, path: Path, gen_seed: int = 0, guidance_scale: floa
 
     from artdeco_lite.cameras import canonical_views
     from artdeco_lite.sampling import ddim_sample
-    from artdeco_lite.styles import STYLES
+    from artdeco_lite.toy.styles import STYLES
 
     prompts = [f"a {s} chair" for s in STYLES]
     v = model.num_views

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from artdeco_lite.cli import main
+from artdeco_lite.apps.cli import main
 from artdeco_lite.networks import Detailizer
 
 
@@ -88,7 +88,7 @@ def test_bad_input_one_error_line_exit_2_no_file(work, capsys, case):
 
 
 def test_train_rejects_unknown_prompt_word(work, capsys):
-    pytest.importorskip("artdeco_lite.toyworld")
+    pytest.importorskip("artdeco_lite.toy.toyworld")
     rc, out, err = _run(capsys, ["train", "--prompt", "a qwzxv chair", "--out", work / "out" / "x.pt"])
     assert rc == 2 and len(err.splitlines()) == 1 and err.startswith("error: ") and "qwzxv" in err
     assert list((work / "out").iterdir()) == []
@@ -123,7 +123,8 @@ def test_list_info_and_evaluate(work, capsys, monkeypatch):
 
 
 def test_demo_quick_falls_back_to_an_untrained_detailizer(work, capsys, monkeypatch):
-    from artdeco_lite import api, demo
+    from artdeco_lite import api
+    from artdeco_lite.apps import demo
 
     monkeypatch.setattr(api, "CHECKPOINT_DIR", work / "no_checkpoints")
     monkeypatch.setattr(demo, "live_training", lambda cfg: print("live run skipped in this test"))

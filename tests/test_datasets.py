@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 
 from artdeco_lite.augment import AugmentConfig, augment, merge, place_on_ground, resize_voxels
-from artdeco_lite.datasets import (DATA_DIR, generate_split, list_categories, load_coarse_dataset,
+from artdeco_lite.toy.datasets import (DATA_DIR, generate_split, list_categories, load_coarse_dataset,
                                    load_coarse_info, save_npz_deterministic, sha256_of,
                                    write_coarse_dataset)
-from artdeco_lite.shapes import CATEGORIES, make_shape, simple_shape
+from artdeco_lite.toy.shapes import CATEGORIES, make_shape, simple_shape
 from artdeco_lite.voxels import downsample_max
 
 

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from artdeco_lite import fastpath
+from artdeco_lite.fast import fastpath
 from artdeco_lite.networks import Detailizer
 from artdeco_lite.voxels import structure_mask
 

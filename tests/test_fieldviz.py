@@ -1,4 +1,4 @@
-"""Tests of artdeco_lite.fieldviz: every view returns a plotter / figure without a display, and the
+"""Tests of artdeco_lite.ui.fieldviz: every view returns a plotter / figure without a display, and the
 geometry it shows is right (voxel cubes, iso-surface radius, albedo on the surface, grid ordering)."""
 import matplotlib
 
@@ -9,7 +9,7 @@ import pytest
 import pyvista as pv
 from matplotlib.figure import Figure
 
-from artdeco_lite import fieldviz as fv
+from artdeco_lite.ui import fieldviz as fv
 
 K = 32
 
@@ -124,7 +124,7 @@ def test_backend_is_static_or_trame_is_absent():
     """pyvista's notebook backend must never be left to its silent default (trame when installed)."""
     import importlib.util
 
-    from artdeco_lite import viz
+    from artdeco_lite.ui import viz
 
     viz.set_backend("static")
     assert pv.global_theme.jupyter_backend == "static"

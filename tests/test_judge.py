@@ -1,16 +1,16 @@
-"""Tests of the toy judge (artdeco_lite.judge): Fréchet distance maths, input handling, shipped weights."""
+"""Tests of the toy judge (artdeco_lite.toy.judge): Fréchet distance maths, input handling, shipped weights."""
 import numpy as np
 import pytest
 import torch
 
 from artdeco_lite.cameras import canonical_views
-from artdeco_lite.datasets import load_coarse_dataset
-from artdeco_lite.judge import (JUDGE_PATH, JudgeNet, classify, frechet_distance, judge_features, load_judge,
+from artdeco_lite.toy.datasets import load_coarse_dataset
+from artdeco_lite.toy.judge import (JUDGE_PATH, JudgeNet, classify, frechet_distance, judge_features, load_judge,
                                 prepare_images, render_fid, style_score)
-from artdeco_lite.shapes import CATEGORIES
-from artdeco_lite.styles import STYLES, apply_style
-from artdeco_lite.text import make_prompt
-from artdeco_lite.toyworld import render_styled
+from artdeco_lite.toy.shapes import CATEGORIES
+from artdeco_lite.toy.styles import STYLES, apply_style
+from artdeco_lite.toy.text import make_prompt
+from artdeco_lite.toy.toyworld import render_styled
 
 
 def test_frechet_distance_analytic():

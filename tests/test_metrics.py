@@ -88,7 +88,7 @@ def test_bad_input_raises_clear_error(density, coarse, match):
 
 
 def test_style_score_wrapper_delegates_to_judge():
-    judge = pytest.importorskip("artdeco_lite.judge")
+    judge = pytest.importorskip("artdeco_lite.toy.judge")
     from artdeco_lite.metrics import render_fid, style_score
 
     torch.manual_seed(0)

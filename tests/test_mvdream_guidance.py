@@ -1,4 +1,4 @@
-"""Plumbing tests of the MVDream adapter (artdeco_lite.mvdream_guidance) with a *fake* MVDream model.
+"""Plumbing tests of the MVDream adapter (artdeco_lite.adapters.mvdream_guidance) with a *fake* MVDream model.
 
 No real weights are available here: these tests check input validation, shapes, the camera condition and
 the CFG batch layout, not the quality of a real model.
@@ -12,7 +12,7 @@ import torch.nn.functional as F
 
 from artdeco_lite.cameras import canonical_views
 from artdeco_lite.losses import sds_loss_x0
-from artdeco_lite.mvdream_guidance import MVDreamGuidance
+from artdeco_lite.adapters.mvdream_guidance import MVDreamGuidance
 
 
 class FakeMVDream(nn.Module):

@@ -1,10 +1,10 @@
-"""The 2D SDS playground (artdeco_lite.playground) under the closed-form Gaussian guidance."""
+"""The 2D SDS playground (artdeco_lite.ui.playground) under the closed-form Gaussian guidance."""
 import pytest
 import torch
 
 from artdeco_lite.guidance import GaussianGuidance
 from artdeco_lite.losses import sds_weight
-from artdeco_lite.playground import (gaussian_demo_guidance, image_grid, mc_sds_grad, optimize_images,
+from artdeco_lite.ui.playground import (gaussian_demo_guidance, image_grid, mc_sds_grad, optimize_images,
                                      t_schedule_fn)
 from artdeco_lite.schedules import CurriculumSchedules
 

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from artdeco_lite.cli import main
-from artdeco_lite.datasets import load_coarse_dataset
+from artdeco_lite.apps.cli import main
+from artdeco_lite.toy.datasets import load_coarse_dataset
 from artdeco_lite.guidance import GaussianGuidance
-from artdeco_lite.reproduce import RUNS, ReproduceConfig, evaluation_sets, format_markdown, run_reproduce
+from artdeco_lite.apps.reproduce import RUNS, ReproduceConfig, evaluation_sets, format_markdown, run_reproduce
 from artdeco_lite.train import TrainConfig
 
 PROMPT = "a wooden chair"

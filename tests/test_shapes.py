@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from artdeco_lite.shapes import CATEGORIES, knob_space, make_shape, shape_info, simple_shape
+from artdeco_lite.toy.shapes import CATEGORIES, knob_space, make_shape, shape_info, simple_shape
 from artdeco_lite.voxels import dilate
 
 

@@ -1,11 +1,11 @@
-"""Tests of the toy-world styles (artdeco_lite.styles): mask containment, determinism, distinctness, geometry."""
+"""Tests of the toy-world styles (artdeco_lite.toy.styles): mask containment, determinism, distinctness, geometry."""
 import itertools
 
 import numpy as np
 import pytest
 
-from artdeco_lite.shapes import make_shape
-from artdeco_lite.styles import DENSITY, GEOMETRY_STYLES, STYLES, apply_style, style_palette
+from artdeco_lite.toy.shapes import make_shape
+from artdeco_lite.toy.styles import DENSITY, GEOMETRY_STYLES, STYLES, apply_style, style_palette
 from artdeco_lite.voxels import dilate, downsample_max, structure_mask, upsample_nearest
 
 

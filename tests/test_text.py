@@ -1,10 +1,10 @@
-"""Tests of the toy-world prompts and tokenizer (artdeco_lite.text)."""
+"""Tests of the toy-world prompts and tokenizer (artdeco_lite.toy.text)."""
 import pytest
 import torch
 
-from artdeco_lite.shapes import CATEGORIES
-from artdeco_lite.styles import STYLES
-from artdeco_lite.text import VOCAB, Tokenizer, all_prompts, make_prompt, parse_prompt, prompt_categories
+from artdeco_lite.toy.shapes import CATEGORIES
+from artdeco_lite.toy.styles import STYLES
+from artdeco_lite.toy.text import VOCAB, Tokenizer, all_prompts, make_prompt, parse_prompt, prompt_categories
 
 
 def test_all_prompts_cover_styles_categories_and_furniture():

@@ -1,4 +1,4 @@
-"""Tests of the toy multi-view prior (artdeco_lite.toy_prior) and the schedule it is trained with."""
+"""Tests of the toy multi-view prior (artdeco_lite.toy.toy_prior) and the schedule it is trained with."""
 from __future__ import annotations
 
 import json
@@ -8,8 +8,8 @@ import torch
 
 from artdeco_lite.cameras import canonical_views
 from artdeco_lite.diffusion import NoiseSchedule
-from artdeco_lite.text import Tokenizer
-from artdeco_lite.toy_prior import (DEFAULT_PRIOR_PATH, ToyMVDiffusion, ToyPriorConfig, camera_condition,
+from artdeco_lite.toy.text import Tokenizer
+from artdeco_lite.toy.toy_prior import (DEFAULT_PRIOR_PATH, ToyMVDiffusion, ToyPriorConfig, camera_condition,
                                     load_toy_prior, sample_checksum)
 
 SMALL = dict(channels=(8, 16, 16), emb_dim=32, text_dim=16, heads=2, groups=4)  # fast test-sized network
@@ -199,7 +199,7 @@ def test_sample_checksum_is_deterministic():
 def _tiny_world(path):
     import numpy as np
 
-    from artdeco_lite.toyworld import ToyWorld, save_toy_world
+    from artdeco_lite.toy.toyworld import ToyWorld, save_toy_world
 
     rng = np.random.default_rng(0)
     g = 4

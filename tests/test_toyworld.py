@@ -1,13 +1,13 @@
-"""Tests of the toy-world dataset builder (artdeco_lite.toyworld): augmentation, rendering, relabelling, I/O."""
+"""Tests of the toy-world dataset builder (artdeco_lite.toy.toyworld): augmentation, rendering, relabelling, I/O."""
 import numpy as np
 import pytest
 import torch
 
-from artdeco_lite.shapes import make_shape
-from artdeco_lite.toyworld import (ToyWorldConfig, augment_coarse, load_toy_world, make_toy_world, render_styled,
+from artdeco_lite.toy.shapes import make_shape
+from artdeco_lite.toy.toyworld import (ToyWorldConfig, augment_coarse, load_toy_world, make_toy_world, render_styled,
                                    save_toy_world, style_swatches)
 from artdeco_lite.cameras import sample_camera_group
-from artdeco_lite.styles import STYLES, apply_style
+from artdeco_lite.toy.styles import STYLES, apply_style
 
 
 def test_augment_keeps_voxels_and_ground():

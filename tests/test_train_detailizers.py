@@ -5,8 +5,9 @@ from pathlib import Path
 
 import pytest
 
-from artdeco_lite import api, cli
-from artdeco_lite.text import parse_prompt, prompt_categories
+from artdeco_lite import api
+from artdeco_lite.apps import cli
+from artdeco_lite.toy.text import parse_prompt, prompt_categories
 
 REPO = Path(__file__).resolve().parent.parent
 _spec = importlib.util.spec_from_file_location("train_detailizers", REPO / "scripts" / "train_detailizers.py")

@@ -1,11 +1,11 @@
-"""Tests of the interactive-modeling editor (artdeco_lite.widgets): box edits, the paper's procedural
+"""Tests of the interactive-modeling editor (artdeco_lite.ui.widgets): box edits, the paper's procedural
 editing sequence, and the VoxelEditor driven from Python through its controls (no browser)."""
 import numpy as np
 import pytest
 import torch
 
 from artdeco_lite.networks import Detailizer
-from artdeco_lite.widgets import (CHAIR_EDITS, UNTRAINED, VoxelEditor, add_box, box_from_ranges,
+from artdeco_lite.ui.widgets import (CHAIR_EDITS, UNTRAINED, VoxelEditor, add_box, box_from_ranges,
                                   chair_editing_sequence, detailizer_choices, office_chair, remove_box)
 
 
@@ -108,7 +108,7 @@ def test_removing_everything_is_refused_in_the_status(editor):
 
 
 def test_start_controls_reload_with_one_detailization(editor):
-    from artdeco_lite.shapes import make_shape
+    from artdeco_lite.toy.shapes import make_shape
 
     n = editor.n_detailizations
     editor.seed_box.value = 3

@@ -2,7 +2,7 @@
 
 Every function *returns* a ``pyvista.Plotter`` (off-screen, nothing shown) or a matplotlib ``Figure``;
 nothing needs a display. Show a plotter with ``pl.show()``: what that produces in a notebook is decided by
-ONE setting, :func:`artdeco_lite.viz.set_backend` (``"static"``: a PNG stored in the notebook, which
+ONE setting, :func:`artdeco_lite.ui.viz.set_backend` (``"static"``: a PNG stored in the notebook, which
 survives reopening and CI; ``"trame"`` / ``"html"``: interactive, needs the optional ``trame`` packages) or
 the environment variable ``ARTDECO_PYVISTA_BACKEND``; the default is ``"static"``, never pyvista's own.
 
@@ -22,9 +22,9 @@ import os
 
 import numpy as np
 
-from .export import EXPORT_THRESHOLD
+from ..export import EXPORT_THRESHOLD
 from .viz import CAMERA, setup_headless, voxel_mesh, voxel_plotter
-from .voxels import structure_mask, validate_voxels
+from ..voxels import structure_mask, validate_voxels
 
 __all__ = ["density_grid", "voxel_surface", "isosurface", "display_threshold", "coarse_plotter", "mask_plotter",
            "isosurface_plotter", "slices_plotter", "mesh_plotter", "density_slices_figure",
@@ -272,8 +272,8 @@ def rendered_views_figure(density, albedo, cameras=None, H: int = 96, W: int = 9
     """Volume renders x_i = R(v_d, v_a; c_i) (§3.2) from ``cameras`` (default: the 4 eval views) in a row."""
     import matplotlib.pyplot as plt
 
-    from .cameras import canonical_views
-    from .render import render
+    from ..cameras import canonical_views
+    from ..render import render
 
     cams = canonical_views() if cameras is None else cameras
     out = render(np.asarray(density, dtype=np.float32), np.asarray(albedo, dtype=np.float32), cams, H, W,

@@ -31,11 +31,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..paths import data_path, output_dir
+
 __all__ = ["ReproduceConfig", "RUNS", "RESULTS_DIR", "run_reproduce", "evaluation_sets", "table_rows",
            "format_markdown", "COLUMNS"]
 
-ROOT = Path(__file__).resolve().parents[1]  # the repository (editable install / checkout)
-PRIOR_DIR, RESULTS_DIR = ROOT / "data" / "toy_prior", ROOT / "data" / "results"
+PRIOR_DIR, RESULTS_DIR = data_path("toy_prior"), data_path("results")  # artdeco_lite.paths
 RUNS = {  # name -> (what it tests, TrainConfig overrides); "baseline" is the per-shape optimisation
     "ours": ("two-stage, multi-view prior, lambda_reg 1e4 -> 10 (= Table 2 row 10^4)", {}),
     "lambda_1e3": ("lambda_reg schedule x 0.1 (starts at 1e3)", {"lambda_reg_scale": 0.1}),
@@ -80,7 +81,7 @@ class ReproduceConfig:
     def quick(cls, **kw) -> "ReproduceConfig":
         """Tiny version (notebook live rerun, ~40 s): 4 steps per run, 32^2 renders, 2 + 1 shapes."""
         base = dict(steps=4, baseline_steps=4, n_test=2, n_ood=1, render_size=32, n_samples=32, eval_size=32,
-                    eval_samples=48, out=str(ROOT / "outputs" / "reproduce_quick"))
+                    eval_samples=48, out=str(output_dir() / "reproduce_quick"))
         return cls(**{**base, **kw})
 
     def __post_init__(self):
@@ -95,8 +96,8 @@ class ReproduceConfig:
 # --------------------------------------------------------------------------- shapes
 def evaluation_sets(cfg: ReproduceConfig, k: int = 16) -> dict[str, list[tuple[str, np.ndarray]]]:
     """{"test": n_test complex test shapes of the category, "ood": n_ood chairs with OOD leg counts}."""
-    from .datasets import load_coarse_dataset, load_coarse_info
-    from .shapes import make_shape
+    from ..toy.datasets import load_coarse_dataset, load_coarse_info
+    from ..toy.shapes import make_shape
 
     grids, tags = load_coarse_dataset(cfg.category, k, "test"), load_coarse_info(cfg.category, k, "test")["tags"]
     test = [(f"test{i}", grids[i]) for i in np.flatnonzero(tags == "complex")[: cfg.n_test]]
@@ -109,7 +110,7 @@ def evaluation_sets(cfg: ReproduceConfig, k: int = 16) -> dict[str, list[tuple[s
 def _score(density, albedo, v, prompt, size, n_samples) -> tuple[dict, torch.Tensor]:
     """Strict/Loose-IoU + style of one detailed shape, and its 4 canonical views (4, 3, size, size)."""
     from .demo import render_views
-    from .metrics import structure_scores, style_score
+    from ..metrics import structure_scores, style_score
 
     s, views = structure_scores(density, v), render_views(density, albedo, size, n_samples)
     inside = np.asarray(density)[np.asarray(density) > 0]  # why an IoU is 0: how dense the output gets at all
@@ -120,9 +121,9 @@ def _score(density, albedo, v, prompt, size, n_samples) -> tuple[dict, torch.Ten
 def _run_job(job: dict) -> dict:
     """Train (or optimise one shape), then score (a job of :func:`_jobs`). Returns name, kind, wall_s, config,
     curves (per-step losses), rows {set: [per-shape metrics]}, views {set: (n, 4, 3, H, W)}."""
-    from .baseline import optimize_per_shape
-    from .toy_prior import load_toy_prior
-    from .train import TrainConfig, train_detailizer
+    from ..baseline import optimize_per_shape
+    from ..toy.toy_prior import load_toy_prior
+    from ..train import TrainConfig, train_detailizer
 
     torch.set_num_threads(1)
     g, cfg = job["guidance"], TrainConfig(**job["config"])
@@ -170,8 +171,8 @@ def _jobs(cfg: ReproduceConfig, sets: dict, guidance, guidance_1view) -> list[di
 
 def _reference(cfg: ReproduceConfig, sets: dict) -> dict:
     """Toy-world ground truth: the prompt's style applied to each coarse shape (styles.apply_style), scored."""
-    from .styles import apply_style
-    from .text import parse_prompt
+    from ..toy.styles import apply_style
+    from ..toy.text import parse_prompt
 
     style, _ = parse_prompt(cfg.prompt)
     rows, views = {}, {}
@@ -197,7 +198,7 @@ def _merge(results: list[dict]) -> dict:
 
 def _entry(r: dict, ref_views: dict, seed: int) -> dict:
     """One run's JSON entry: means per set + Render-FID analogue vs the ground-truth views of the same shapes."""
-    from .metrics import render_fid
+    from ..metrics import render_fid
 
     summary = {}
     for s, rows in r["rows"].items():

@@ -19,7 +19,7 @@ Four independent tricks:
    only matters where there is density), and the four fine layers have small receptive fields, so walking the
    layers backwards gives, per layer, the few voxels the masked outputs depend on (15-30 % of the 64^3 / 128^3
    grids for the shipped categories). They run as gather + GEMM (``sparse_plan`` / ``sparse_forward`` in
-   :mod:`artdeco_lite.sparse_cnn`). Pays at widths >= 16 (the paper's w = 64: ~3x over the dense bf16 convs);
+   :mod:`artdeco_lite.fast.sparse_cnn`). Pays at widths >= 16 (the paper's w = 64: ~3x over the dense bf16 convs);
    at the toy w = 8 the GEMMs are too narrow and the dense convs win.
 
 Departure from the paper: none in the maths; this is an implementation detail of inference only.
@@ -34,7 +34,7 @@ import torch
 import torch.nn.functional as F
 
 from .sparse_cnn import SparsePlan, sparse_forward, sparse_plan
-from .voxels import downsample_max_t
+from ..voxels import downsample_max_t
 
 __all__ = ["BF16_PATH", "FP32_PATH", "bf16_disabled", "bf16_is_fast", "choose_path", "describe", "crop_box",
            "SparsePlan", "sparse_plan", "sparse_forward", "SPARSE_MIN_WIDTH", "run_detailizer"]

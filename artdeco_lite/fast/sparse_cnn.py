@@ -1,6 +1,6 @@
 """Sparse evaluation of the detailizer's four fine layers: only where the masked outputs depend on them.
 
-Used by :mod:`artdeco_lite.fastpath` (inference only). The density is ``G_d(v) * v_m`` (§3.1) and the albedo only
+Used by :mod:`artdeco_lite.fast.fastpath` (inference only). The density is ``G_d(v) * v_m`` (§3.1) and the albedo only
 matters where there is density, so only outputs inside the structure mask are needed. Each fine layer reaches
 one voxel of its own grid, so walking the layers backwards from the mask (:func:`sparse_plan`) gives the few
 voxels each layer must compute -- 15-30 % of the 64^3 / 128^3 grids for the shipped categories at 32^3.
@@ -24,7 +24,7 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F
 
-from .voxels import dilate_t
+from ..voxels import dilate_t
 
 __all__ = ["SparsePlan", "sparse_plan", "sparse_forward"]
 

@@ -1,8 +1,8 @@
 """Prompts of the toy world and a word-level tokenizer for the toy multi-view prior.
 
 Prompts have the paper's form (a style and a generic category, no structural description, §3.3 "Data"):
-``"a {style} {category}"`` for the styles of :mod:`artdeco_lite.styles` and the categories of
-:mod:`artdeco_lite.shapes`, and the cross-category prompt ``"a {style} piece of furniture"`` (trained on
+``"a {style} {category}"`` for the styles of :mod:`artdeco_lite.toy.styles` and the categories of
+:mod:`artdeco_lite.toy.shapes`, and the cross-category prompt ``"a {style} piece of furniture"`` (trained on
 chairs + tables; the paper's cross-category prompts, e.g. "a classic furniture piece made of polished wood").
 
 Deliberate departure: MVDream uses a CLIP text encoder over an open vocabulary; the toy prior embeds a

@@ -2,7 +2,7 @@
 
 Real MVDream (Shi et al. 2023; the guidance of paper §3.2) is a 1.3B-parameter latent model that cannot be
 downloaded or run on a laptop CPU. This module is a ~1.4M-parameter *pixel-space* stand-in, trained on the toy
-world (:mod:`artdeco_lite.toyworld`) by ``scripts/train_toy_prior.py``, that keeps the three ingredients SDS
+world (:mod:`artdeco_lite.toy.toyworld`) by ``scripts/train_toy_prior.py``, that keeps the three ingredients SDS
 relies on:
 
 * **text conditioning** -- learned token embeddings + one transformer layer; a pooled prompt vector is added to
@@ -38,16 +38,17 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .cameras import mvdream_camera_condition
-from .checkpointing import atomic_torch_save
-from .diffusion import NoiseSchedule
-from .guidance import Guidance
+from ..cameras import mvdream_camera_condition
+from ..checkpointing import atomic_torch_save
+from ..diffusion import NoiseSchedule
+from ..guidance import Guidance
+from ..paths import data_path
 from .text import Tokenizer
 
 __all__ = ["ToyPriorConfig", "ToyMVUNet", "ToyMVDiffusion", "load_toy_prior", "DEFAULT_PRIOR_PATH",
            "camera_condition", "sample_checksum"]
 
-DEFAULT_PRIOR_PATH = Path(__file__).resolve().parent.parent / "data" / "toy_prior" / "toy_prior.pt"
+DEFAULT_PRIOR_PATH = data_path("toy_prior", "toy_prior.pt")  # artdeco_lite.paths (ARTDECO_DATA_DIR overrides)
 FORMAT_VERSION = 1  # bump when the checkpoint layout changes
 
 
@@ -309,7 +310,7 @@ class ToyMVDiffusion(Guidance):
         if payload.get("format") != FORMAT_VERSION:
             raise ValueError(f"{path} has format {payload.get('format')}; this code reads format {FORMAT_VERSION}")
         if payload["vocab"] != Tokenizer().word_to_id:
-            raise ValueError(f"{path} was trained with a different toy vocabulary than artdeco_lite.text has now; "
+            raise ValueError(f"{path} was trained with a different toy vocabulary than artdeco_lite.toy.text has now; "
                              "retrain it with scripts/train_toy_prior.py")
         model = cls(ToyPriorConfig(**payload["config"]), NoiseSchedule(**payload["schedule"]))
         model.net.load_state_dict({k: v.float() if v.is_floating_point() else v
@@ -335,8 +336,8 @@ def sample_checksum(model: Guidance, n_steps: int = 10, seed: int = 0) -> dict:
     Two prompts x ``num_views`` canonical views; returns plain numbers (``mean``, ``abs_dev``, ``view_means``)
     that ``scripts/train_toy_prior.py`` stores next to the shipped weights and the tests compare against.
     """
-    from .cameras import canonical_views
-    from .sampling import ddim_sample
+    from ..cameras import canonical_views
+    from ..sampling import ddim_sample
 
     prompts = ["a brick chair", "a striped cake"]
     cams = canonical_views().c2w[: model.num_views].repeat(len(prompts), 1, 1)

@@ -25,6 +25,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..paths import data_path
 from .shapes import CATEGORIES
 from .styles import STYLES
 from .text import parse_prompt
@@ -32,7 +33,7 @@ from .text import parse_prompt
 __all__ = ["JudgeConfig", "JudgeNet", "JUDGE_PATH", "load_judge", "save_judge", "classify", "judge_features",
            "style_score", "render_fid", "frechet_distance", "prepare_images"]
 
-JUDGE_PATH = Path(__file__).resolve().parents[1] / "data" / "judge" / "judge.pt"
+JUDGE_PATH = data_path("judge", "judge.pt")  # artdeco_lite.paths (ARTDECO_DATA_DIR overrides)
 
 
 @dataclass

@@ -20,14 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .voxels import validate_voxels
+from ..paths import output_dir
+from ..voxels import validate_voxels
 
 __all__ = ["UNTRAINED", "add_box", "remove_box", "box_from_ranges", "office_chair", "CHAIR_EDITS",
            "chair_editing_sequence", "detailizer_choices", "make_detailizer", "timed_detailize", "VoxelEditor"]
 
 UNTRAINED = "untrained (w=8)"  # the detailizer choice used when no trained checkpoint is shipped
 GIVEN = "(given)"  # the dropdown entry of a Detailizer object passed to VoxelEditor
-OUTPUT_DIR = Path(__file__).resolve().parent.parent / "outputs"  # the repository's outputs/ folder
+OUTPUT_DIR = output_dir()  # outputs/ of the checkout, or $ARTDECO_OUTPUT_DIR (artdeco_lite.paths)
 
 
 # --------------------------------------------------------------------------- box edits
@@ -63,7 +64,7 @@ def box_from_ranges(x, y, z) -> tuple[tuple[int, int, int], tuple[int, int, int]
 
 # --------------------------------------------------------------------------- procedural editing (paper Fig.)
 # Boxes are written for k = 16 as (lo, hi) with hi exclusive and scaled by k / 16; the chair stands on z = 0,
-# its front faces -y (as artdeco_lite.shapes). An office chair: seat on a post over a star of wheeled legs.
+# its front faces -y (as artdeco_lite.toy.shapes). An office chair: seat on a post over a star of wheeled legs.
 def _scaled(v, lo, hi, add=True):
     s = v.shape[0] / 16
     lo = [int(round(c * s)) for c in lo]
@@ -118,7 +119,7 @@ DEFAULT_DETAILIZER = "chair_wooden"  # shown first: the editor starts from a cha
 
 def detailizer_choices() -> list[str]:
     """Names of the shipped detailizers (``data/checkpoints``, :data:`DEFAULT_DETAILIZER` first), then UNTRAINED."""
-    from .api import list_detailizers
+    from ..api import list_detailizers
 
     names = list_detailizers()
     names = sorted(names, key=lambda n: n != DEFAULT_DETAILIZER)  # stable: the rest stay alphabetical
@@ -129,12 +130,12 @@ def make_detailizer(choice: str = UNTRAINED, seed: int = 0):
     """A shipped detailizer by name, or for :data:`UNTRAINED` a seeded ``Detailizer(width=8)`` (eval mode)."""
     import torch
 
-    from .networks import Detailizer
+    from ..networks import Detailizer
 
     if choice == UNTRAINED:
         torch.manual_seed(seed)
         return Detailizer(width=8).eval()
-    from .api import load_detailizer
+    from ..api import load_detailizer
 
     return load_detailizer(choice)
 
@@ -153,7 +154,7 @@ class VoxelEditor:
     Parameters
     ----------
     detailizer : a ``Detailizer``, a shipped name, or None (the first of :func:`detailizer_choices`).
-    category, seed, k : the starting shape (:func:`artdeco_lite.shapes.make_shape`); k in (16, 32).
+    category, seed, k : the starting shape (:func:`artdeco_lite.toy.shapes.make_shape`); k in (16, 32).
     threshold : iso-level of the detailed view and of the export (paper: 30).
     out_dir : where Export writes GLB files (default: the repository's ``outputs/``).
     view_size : (width, height) of each view in pixels.
@@ -168,8 +169,8 @@ class VoxelEditor:
                  threshold: float | None = None, out_dir=None, view_size=(360, 300)):
         import ipywidgets as W
 
-        from .export import EXPORT_THRESHOLD
-        from .shapes import CATEGORIES
+        from ..export import EXPORT_THRESHOLD
+        from ..toy.shapes import CATEGORIES
 
         if k not in (16, 32):
             raise ValueError(f"k must be 16 or 32; got {k!r}")
@@ -270,7 +271,7 @@ class VoxelEditor:
 
     def export(self, path=None) -> Path:
         """Write the current detailed mesh as GLB (default ``out_dir/editor_<category>_k<k>_<n>.glb``)."""
-        from .export import export_mesh
+        from ..export import export_mesh
         from .fieldviz import display_threshold
 
         level, note = display_threshold(self.density, self.threshold_box.value)
@@ -303,7 +304,7 @@ class VoxelEditor:
             self._safe(self._draw_coarse)
 
     def _load_start(self):
-        from .shapes import make_shape
+        from ..toy.shapes import make_shape
 
         k = self.k
         self._holding = True  # resizing the sliders must not redraw anything half-way

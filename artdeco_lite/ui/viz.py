@@ -36,7 +36,7 @@ setup_headless()
 import matplotlib.pyplot as plt  # noqa: E402  (after setup_headless on purpose)
 import pyvista as pv  # noqa: E402
 
-from .voxels import validate_voxels  # noqa: E402
+from ..voxels import validate_voxels  # noqa: E402
 
 JUPYTER_BACKENDS = ("static", "trame", "html", "client", "server", "none")
 # Default camera: front-left, above, z up (the front of furniture faces -y).
@@ -163,7 +163,7 @@ def plot_mask_slices(coarse, masks: dict, axis: int = 1, index: int | None = Non
     matplotlib Figure.
     """
     from matplotlib.colors import ListedColormap
-    from .voxels import upsample_nearest
+    from ..voxels import upsample_nearest
     c = validate_voxels(coarse)
     masks = {n: validate_voxels(m, n) for n, m in masks.items()}
     K = next(iter(masks.values())).shape[0]
@@ -197,7 +197,7 @@ def cameras_plotter(cameras, voxels=None, plotter: pv.Plotter | None = None, fru
     pixel centres, ``ray_length`` long (default: the camera distance + 1.5, past the [-1, 1]^3 box).
     ``camera_position``: a pyvista camera position; default a view from front-left-above fitted to everything.
     """
-    from .cameras import get_rays
+    from ..cameras import get_rays
 
     p = voxel_plotter(voxels, plotter=plotter, window_size=window_size) if voxels is not None else \
         new_plotter(window_size=window_size, plotter=plotter)

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .api import list_detailizers, load_detailizer
-from .metrics import structure_scores, style_score
+from ..api import list_detailizers, load_detailizer
+from ..metrics import structure_scores, style_score
 
 UNTRAINED_DENSITY_BIAS = 60.0  # fallback net: softplus(logit + 60) ~ 60 > 30, the mask renders/exports as a solid
 
@@ -51,15 +51,15 @@ def test_shapes(category: str, n: int, k: int = 16, cfg: DemoConfig | None = Non
                 split: str = "test") -> list[tuple[str, np.ndarray]]:
     """``n`` shapes evenly spaced over a coarse split of ``category``, as (label, bool (k, k, k)) pairs.
 
-    Falls back to procedural shapes (:func:`artdeco_lite.shapes.make_shape`, seeds 1000+ for "test", 0+
+    Falls back to procedural shapes (:func:`artdeco_lite.toy.shapes.make_shape`, seeds 1000+ for "test", 0+
     otherwise) when the dataset module or that category's file is not available.
     """
     try:
-        from .datasets import load_coarse_dataset
+        from ..toy.datasets import load_coarse_dataset
 
         grids = np.asarray(load_coarse_dataset(category, k=k, split=split))
     except (ImportError, FileNotFoundError) as e:
-        from .shapes import make_shape
+        from ..toy.shapes import make_shape
 
         s0 = 1000 if split == "test" else 0
         if cfg is not None:
@@ -72,7 +72,7 @@ def test_shapes(category: str, n: int, k: int = 16, cfg: DemoConfig | None = Non
 
 def shipped_or_untrained(cfg: DemoConfig) -> list[tuple[str, object]]:
     """(name, Detailizer) for every shipped checkpoint, or one untrained ``Detailizer(width=8)``."""
-    from .networks import Detailizer
+    from ..networks import Detailizer
 
     names = list_detailizers()
     if names:
@@ -89,8 +89,8 @@ def shipped_or_untrained(cfg: DemoConfig) -> list[tuple[str, object]]:
 # --------------------------------------------------------------------------- rendering
 def render_views(density, albedo, size: int = 64, n_samples: int = 96) -> torch.Tensor:
     """The 4 canonical eval views (azimuth 0/90/180/270, elevation 15) -> rgb (4, 3, size, size) in [0, 1]."""
-    from .cameras import canonical_views
-    from .render import render
+    from ..cameras import canonical_views
+    from ..render import render
 
     with torch.no_grad():
         return render(density, albedo, canonical_views(), size, size, n_samples=n_samples).rgb.clamp(0, 1)
@@ -102,9 +102,9 @@ def render_coarse(voxels, size: int = 64, n_samples: int = 96) -> np.ndarray:
     The renderer has no lighting (albedo only, as in the paper), so a uniform grey grid would render as a flat
     silhouette; Lambertian shading from depth-map normals makes its structure readable.
     """
-    from .cameras import cameras_from_spherical
-    from .render import COARSE_DENSITY, render
-    from .voxels import upsample_nearest
+    from ..cameras import cameras_from_spherical
+    from ..render import COARSE_DENSITY, render
+    from ..voxels import upsample_nearest
 
     dens = upsample_nearest(np.asarray(voxels, np.float32), 4) * COARSE_DENSITY
     grey = np.ones(dens.shape + (3,), np.float32)
@@ -124,7 +124,7 @@ def render_coarse(voxels, size: int = 64, n_samples: int = 96) -> np.ndarray:
 def judge_missing() -> str | None:
     """None if the toy judge (module + weights) loads, else why not (one line)."""
     try:
-        from .judge import load_judge
+        from ..toy.judge import load_judge
 
         load_judge()
     except (ImportError, FileNotFoundError, ValueError, OSError) as e:
@@ -218,8 +218,8 @@ def save_sheet(entries: list[tuple[str, np.ndarray, torch.Tensor]], path: Path, 
 def live_training(cfg: DemoConfig) -> None:
     """A short SDS run with the toy prior (:func:`artdeco_lite.train.train_detailizer`) and its previews."""
     try:
-        from .toy_prior import load_toy_prior
-        from .train import TrainConfig, train_detailizer
+        from ..toy.toy_prior import load_toy_prior
+        from ..train import TrainConfig, train_detailizer
     except ImportError as e:
         say(cfg, f"skipping the live SDS run: the trainer or the toy prior is not available ({e})")
         return
@@ -249,7 +249,7 @@ def live_training(cfg: DemoConfig) -> None:
 
 def run_demo(cfg: DemoConfig | None = None) -> list[dict]:
     """The main job (see the module docstring). Returns the per-detailizer summary rows."""
-    from .export import EXPORT_THRESHOLD, export_mesh
+    from ..export import EXPORT_THRESHOLD, export_mesh
 
     cfg = cfg or DemoConfig()
     cfg.out = Path(cfg.out)

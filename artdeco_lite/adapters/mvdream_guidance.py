@@ -26,9 +26,9 @@ from typing import Sequence
 import torch
 import torch.nn.functional as F
 
-from .diffusion import NoiseSchedule
-from .guidance import Guidance
-from .toy_prior import camera_condition  # c2w (N, 4, 4) -> MVDream's (N, 16) condition
+from ..diffusion import NoiseSchedule
+from ..guidance import Guidance
+from ..toy.toy_prior import camera_condition  # c2w (N, 4, 4) -> MVDream's (N, 16) condition
 
 __all__ = ["MVDreamGuidance", "REQUIRED_METHODS"]
 

@@ -25,14 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .augment import augment, merge
+from ..paths import data_path
+from ..augment import augment, merge
 from .shapes import CATEGORIES, make_shape, shape_info
 
 __all__ = ["DATA_DIR", "list_categories", "load_coarse_dataset", "load_coarse_info",
            "generate_split", "write_coarse_dataset", "save_npz_deterministic", "sha256_of"]
 
-# data/shapes next to the package (editable install / repo checkout); override with ARTDECO_DATA_DIR.
-DATA_DIR = Path(os.environ.get("ARTDECO_DATA_DIR", Path(__file__).resolve().parents[1] / "data" / "shapes"))
+# data/shapes, found by artdeco_lite.paths (override the data folder with ARTDECO_DATA_DIR).
+DATA_DIR = data_path("shapes")
 SPLITS = ("train", "test")
 _KIND_OF = ["generated:simple"] * 3 + ["generated:complex"] * 3 + ["augmented"] * 2 + ["merged"] * 2
 

@@ -35,7 +35,7 @@ def _one_line(msg: object) -> str:
 
 # --------------------------------------------------------------------------- commands
 def cmd_list(args) -> int:
-    from .api import CHECKPOINT_DIR, detailizer_info, list_detailizers
+    from ..api import CHECKPOINT_DIR, detailizer_info, list_detailizers
 
     names = list_detailizers()
     if not names:
@@ -48,7 +48,7 @@ def cmd_list(args) -> int:
 
 
 def cmd_info(args) -> int:
-    from .api import detailizer_info
+    from ..api import detailizer_info
 
     print(json.dumps(detailizer_info(args.name), indent=2, default=str))
     return 0
@@ -56,7 +56,7 @@ def cmd_info(args) -> int:
 
 def load_voxels_npy(path) -> np.ndarray:
     """Read a (k, k, k) 0/1 or bool grid from a .npy file (no pickles) and validate it -> bool (k, k, k)."""
-    from .voxels import validate_voxels
+    from ..voxels import validate_voxels
 
     path = Path(path)
     if not path.is_file():
@@ -71,8 +71,8 @@ def load_voxels_npy(path) -> np.ndarray:
 
 
 def cmd_detailize(args) -> int:
-    from .api import load_detailizer
-    from .export import check_mesh_suffix, export_mesh
+    from ..api import load_detailizer
+    from ..export import check_mesh_suffix, export_mesh
 
     check_mesh_suffix(args.out)  # before any work: a bad suffix must not cost a forward pass
     v = load_voxels_npy(args.input)
@@ -98,11 +98,11 @@ def cmd_detailize(args) -> int:
 def cmd_train(args) -> int:
     import dataclasses
 
-    from .text import prompt_categories  # the toy vocabulary: ValueError on an unknown word
+    from ..toy.text import prompt_categories  # the toy vocabulary: ValueError on an unknown word
 
     cats = prompt_categories(args.prompt)  # before any slow work; "furniture" -> ("chair", "table")
-    from .toy_prior import load_toy_prior
-    from .train import TrainConfig, train_detailizer
+    from ..toy.toy_prior import load_toy_prior
+    from ..train import TrainConfig, train_detailizer
 
     out = Path(args.out) if args.out else Path("outputs") / "checkpoints" / f"{_slug(args.prompt)}.pt"
     if out.suffix != ".pt":
@@ -151,7 +151,7 @@ def _slug(text: str) -> str:
 
 
 def cmd_evaluate(args) -> int:
-    from .api import list_detailizers, load_detailizer
+    from ..api import list_detailizers, load_detailizer
     from .demo import (SUMMARY_COLUMNS, TABLE_LEGEND, evaluate_detailizer, format_table, judge_missing, summarize,
                        test_shapes)
 
@@ -184,7 +184,7 @@ def cmd_demo(args) -> int:
 
 def cmd_reproduce(args) -> int:
     from .reproduce import RUNS, SHIPPED_TRAIN_SET, ReproduceConfig, run_reproduce
-    from .train_config import TrainConfig
+    from ..train_config import TrainConfig
 
     if args.jobs < 1:
         raise UsageError(f"--jobs must be >= 1; got {args.jobs}")
@@ -210,7 +210,7 @@ def cmd_reproduce(args) -> int:
 
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
-    from .export import EXPORT_THRESHOLD
+    from ..export import EXPORT_THRESHOLD
 
     p = _Parser(prog="python -m artdeco_lite", description="ART-DECO-lite: text-guided 3D detailizers on a CPU.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")

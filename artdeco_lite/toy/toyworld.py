@@ -1,15 +1,15 @@
 """The toy world: styled coarse shapes rendered from MVDream-style 4-view camera groups.
 
 It replaces the image data MVDream was trained on (Objaverse renders + LAION): the toy multi-view prior
-(:mod:`artdeco_lite.toy_prior`) is trained on it, and the judge (:mod:`artdeco_lite.judge`) that scores the
+(:mod:`artdeco_lite.toy.toy_prior`) is trained on it, and the judge (:mod:`artdeco_lite.toy.judge`) that scores the
 detailizer is trained on it. One *group* = one coarse shape (from the category's train or test split,
-augmented by a random rotation about z and a mirror), detailed in one style (:mod:`artdeco_lite.styles`),
+augmented by a random rotation about z and a mirror), detailed in one style (:mod:`artdeco_lite.toy.styles`),
 rendered with the project renderer (:func:`artdeco_lite.render.render`, no shading, like the official
 albedo-only renders) from one random camera group (:func:`artdeco_lite.cameras.sample_camera_group`) at
 ``render_res`` and area-downsampled to ``size`` (anti-aliasing; ``Guidance.encode_images`` does the same),
 on white (half the groups, like the trainer's renders) or on one random uniform colour per view.
 
-This module also re-exports the styles and the prompt/tokenizer API, so ``artdeco_lite.toyworld`` is the
+This module also re-exports the styles and the prompt/tokenizer API, so ``artdeco_lite.toy.toyworld`` is the
 one import for everything about the toy world.
 """
 from __future__ import annotations
@@ -23,8 +23,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .cameras import sample_camera_group
-from .render import render
+from ..cameras import sample_camera_group
+from ..render import render
 from .shapes import CATEGORIES
 from .styles import DENSITY, GEOMETRY_STYLES, STYLE_INFO, STYLES, apply_style, style_palette  # noqa: F401
 from .text import (CATEGORY_GROUPS, VOCAB, Tokenizer, all_prompts, make_prompt, parse_prompt,  # noqa: F401
@@ -213,7 +213,7 @@ def style_swatches(coarse=None, factor: int = 4, size: int = 64, seed: int = 0, 
 
     Returns ``{style: (size, size, 3) float in [0, 1]}`` on a white background.
     """
-    from .cameras import cameras_from_spherical
+    from ..cameras import cameras_from_spherical
 
     if coarse is None:
         coarse = np.zeros((8, 8, 8), bool)

@@ -22,9 +22,9 @@ from typing import Callable, NamedTuple, Sequence
 
 import torch
 
-from .guidance import GaussianGuidance, Guidance
-from .losses import sds_loss
-from .schedules import CurriculumSchedules
+from ..guidance import GaussianGuidance, Guidance
+from ..losses import sds_loss
+from ..schedules import CurriculumSchedules
 
 __all__ = ["PlaygroundResult", "t_schedule_fn", "optimize_images", "mc_sds_grad", "gaussian_demo_guidance",
            "image_grid"]

@@ -1,7 +1,7 @@
 """Procedural styles of the toy world: a coarse voxel shape -> a detailed, textured high-resolution shape.
 
 Real ART-DECO distils "style" from MVDream, which learned it from Objaverse. Here the toy multi-view prior
-(:mod:`artdeco_lite.toy_prior`) learns it from renders of shapes detailed by the rules below, so the rules
+(:mod:`artdeco_lite.toy.toy_prior`) learns it from renders of shapes detailed by the rules below, so the rules
 *are* the ground truth of what "a brick chair" looks like in this toy world.
 
 Every style maps a coarse occupancy ``v`` (k, k, k) to ``(density (K, K, K), albedo (K, K, K, 3))`` with
@@ -25,7 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .voxels import upsample_nearest, validate_voxels
+from ..voxels import upsample_nearest, validate_voxels
 
 __all__ = ["STYLES", "STYLE_INFO", "GEOMETRY_STYLES", "DENSITY", "apply_style", "style_palette"]
 

@@ -20,7 +20,7 @@ __all__ = ["world_tensors", "train_step", "quick_train"]
 
 
 def world_tensors(world, num_views: int = 4):
-    """A :class:`~artdeco_lite.toyworld.ToyWorld` -> training tensors.
+    """A :class:`~artdeco_lite.toy.toyworld.ToyWorld` -> training tensors.
 
     Returns x0 (G, V, 3, S, S) in [-1, 1], c2w (G, V, 4, 4), token ids (G, L). ``num_views = 1`` turns every
     view into its own group (the single-view ablation prior).
