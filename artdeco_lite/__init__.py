@@ -27,7 +27,8 @@ from .networks import Detailizer
 from .render import render
 from .toy.shapes import make_shape
 from .toy.toy_prior import ToyMVDiffusion, load_toy_prior
-from .train import TrainConfig, train_detailizer
+from .toy.training import train_detailizer
+from .train import TrainConfig
 from .voxels import structure_mask
 
 __version__ = "0.1.0"

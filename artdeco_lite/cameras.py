@@ -247,12 +247,16 @@ def project_points(cameras: Cameras, pts: torch.Tensor, H: int, W: int, return_d
     return (uv, depth) if return_depth else uv
 
 
-def mvdream_camera_condition(cameras: Cameras) -> torch.Tensor:
+def mvdream_camera_condition(cameras) -> torch.Tensor:
     """MVDream's camera embedding input: c2w with its translation scaled to unit length, flattened row-major.
 
-    Returns (V, 16). (MVDream ``normalize_camera``; the official guidance uses the "rotation" condition.)
+    ``cameras``: a :class:`Cameras` or a (V, 4, 4) camera-to-world tensor. Returns (V, 16).
+    (MVDream ``normalize_camera``; the official guidance uses the "rotation" condition.)
     """
-    c = cameras.c2w.clone()
+    c2w = cameras.c2w if hasattr(cameras, "c2w") else cameras
+    if not torch.is_tensor(c2w) or c2w.dim() != 3 or tuple(c2w.shape[1:]) != (4, 4):
+        raise ValueError(f"c2w must have shape (N, 4, 4); got {tuple(getattr(c2w, 'shape', ()))}")
+    c = c2w.float().clone()
     t = c[:, :3, 3]
     c[:, :3, 3] = t / (t.norm(dim=-1, keepdim=True) + 1e-8)
     return c.reshape(-1, 16)

@@ -12,8 +12,8 @@ in the [-1, 1]^3 frame (see :mod:`artdeco_lite.voxels`). A fine voxel is occupie
 of threestudio's isosurface code.
 
 Rendering metrics: the paper uses CLIP score and Render-FID with real CLIP / Stable Diffusion; this
-project replaces them by the toy judge's analogues (:mod:`artdeco_lite.toy.judge`), re-exported here as
-:func:`style_score` and :func:`render_fid` (imported lazily, so the IoU metrics work without it).
+project replaces them by the toy judge's analogues (:mod:`artdeco_lite.toy.judge`), exposed as
+:func:`artdeco_lite.toy.evaluation.style_score` and ``render_fid`` (the method's modules never import the toy world).
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ import numpy as np
 from .voxels import downsample_max, validate_voxels
 
 __all__ = ["OCCUPANCY_THRESHOLD", "StructureScores", "binarize", "voxelize_density", "strict_iou", "loose_iou",
-           "structure_scores", "style_score", "render_fid"]
+           "structure_scores"]
 
 OCCUPANCY_THRESHOLD = 30.0  # supplementary, Strict-IoU: "voxelize the density field using a threshold value of 30"
 
@@ -90,21 +90,3 @@ def strict_iou(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> float
 def loose_iou(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> float:
     """Loose-IoU = |v & v'| / |v|: the share of coarse voxels that the detailed shape fills (see structure_scores)."""
     return structure_scores(density, coarse, threshold).loose_iou
-
-
-# --------------------------------------------------------------------------- rendering metrics (toy judge)
-def style_score(images, prompt: str, **kwargs) -> float:
-    """The toy judge's CLIP-score analogue of rendered views ``images`` (N, 3, H, W) for ``prompt``.
-
-    Thin lazy wrapper over :func:`artdeco_lite.toy.judge.style_score`; raises ImportError if the judge is absent.
-    """
-    from .toy import judge
-
-    return float(judge.style_score(images, prompt, **kwargs))
-
-
-def render_fid(a, b, **kwargs) -> float:
-    """The toy judge's Render-FID analogue between two image sets (lazy wrapper over :func:`judge.render_fid`)."""
-    from .toy import judge
-
-    return float(judge.render_fid(a, b, **kwargs))

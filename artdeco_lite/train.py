@@ -33,7 +33,6 @@ from .losses import mask_loss, sds_loss, total_loss
 from .networks import Detailizer, DetailizerConfig
 from .render import render, render_coarse_opacity
 from .schedules import CurriculumSchedules
-from .toy.shapes import simple_shape
 from .train_config import TrainConfig
 from .voxels import upsample_nearest_t, validate_voxels
 
@@ -115,12 +114,10 @@ def use_bf16_for(cfg: TrainConfig, device: torch.device) -> bool:
 
 
 def _load_shapes(cfg: TrainConfig, shapes) -> torch.Tensor:
-    """Stage-2 training set as (S, 1, k, k, k) float: ``shapes`` if given, else load_coarse_dataset per category."""
+    """Stage-2 training set ``shapes`` as (S, 1, k, k, k) float."""
     if shapes is None:
-        from .toy.datasets import load_coarse_dataset
-
-        shapes = np.concatenate([np.asarray(load_coarse_dataset(c, k=cfg.k, split="train"))
-                                 for c in cfg.category_list])
+        raise ValueError("stage 2 needs coarse training shapes: pass shapes=[...] (k, k, k) bool arrays, or call "
+                         "artdeco_lite.train_detailizer, which loads the toy world's shipped training set")
     arr = [validate_voxels(s, name=f"shapes[{i}]") for i, s in enumerate(shapes)]
     if not arr:
         raise ValueError("shapes is empty; stage 2 needs at least one coarse training shape")
@@ -134,7 +131,7 @@ RESUME_MAY_DIFFER = ("preview_every", "checkpoint_every", "out_dir", "num_thread
 
 
 def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resume: bool | str = False,
-                     progress: bool = True, stop_at: int | None = None) -> TrainResult:
+                     progress: bool = True, stop_at: int | None = None, stage1_shape=None) -> TrainResult:
     """Train a detailizer for ``config.prompt`` (paper §3.4: stage 1 on one simple shape, then stage 2 on all).
 
     Parameters
@@ -143,8 +140,11 @@ def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resum
     guidance : Guidance
         The frozen 2D prior (toy MVDream, GaussianGuidance, ...). It is moved to ``config.device``, put in eval
         mode and its parameters get ``requires_grad = False``.
-    shapes : sequence of (k, k, k) bool arrays, optional
-        Stage-2 training set; default ``load_coarse_dataset(category, k, "train")``.
+    shapes : sequence of (k, k, k) bool arrays
+        Stage-2 training set (needed when stage 2 runs). :func:`artdeco_lite.train_detailizer`
+        (:mod:`artdeco_lite.toy.training`) fills it with the toy world's shipped training split.
+    stage1_shape : (k, k, k) bool array
+        The one simple shape of stage 1 (needed when stage 1 runs); the toy version uses ``simple_shape(category)``.
     resume : bool or path
         True: continue from ``out_dir/checkpoint.pt`` (bit-identical at a fixed thread count); a path: from there.
     progress : bool
@@ -158,24 +158,30 @@ def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resum
     TrainResult(detailizer, history): history is one dict per step (losses, lambda_reg, t range, time).
     """
     if config.num_threads is None:
-        return _train(config, guidance, shapes, resume, progress, stop_at)
+        return _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape)
     before = torch.get_num_threads()
     torch.set_num_threads(int(config.num_threads))
     try:
-        return _train(config, guidance, shapes, resume, progress, stop_at)
+        return _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape)
     finally:
         torch.set_num_threads(before)
 
 
-def _train(config, guidance, shapes, resume, progress, stop_at) -> TrainResult:
+def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) -> TrainResult:
     from tqdm.auto import tqdm
 
     cfg = config
     device = torch.device(cfg.device)
     out_dir = Path(cfg.out_dir) if cfg.out_dir is not None else None
     sched = CurriculumSchedules(cfg.steps, cfg.stage1_steps)
-    simple = torch.from_numpy(validate_voxels(simple_shape(cfg.category_list[0], cfg.k)).astype(np.float32))
-    simple = simple[None, None]
+    simple = None
+    if sched.stage1_steps > 0 and not cfg.one_stage:
+        if stage1_shape is None:
+            raise ValueError("stage 1 needs its one simple coarse shape: pass stage1_shape=(k, k, k) bool array, or "
+                             "call artdeco_lite.train_detailizer, which uses the toy world's simple_shape(category)")
+        simple = torch.from_numpy(validate_voxels(stage1_shape, name="stage1_shape").astype(np.float32))[None, None]
+        if simple.shape[-3:] != (cfg.k,) * 3:
+            raise ValueError(f"stage1_shape must be ({cfg.k},)*3 to match TrainConfig.k; got {tuple(simple.shape[-3:])}")
     train_set = _load_shapes(cfg, shapes) if cfg.one_stage or sched.stage1_steps < cfg.steps else None
 
     guidance.to(device).eval().requires_grad_(False)

@@ -7,7 +7,7 @@
 Each detailizer trains in its own subprocess (``--jobs`` at a time, one torch thread each) through the CLI's
 ``python -m artdeco_lite train`` (:func:`artdeco_lite.apps.cli.cmd_train`: config, prompt, categories, k, steps, seed
 and wall time go into the checkpoint's metadata). The same subprocess then evaluates it on the category's coarse
-*test* split (:func:`artdeco_lite.apps.demo.evaluate_detailizer`: Strict-/Loose-IoU, the toy judge's style score,
+*test* split (:func:`artdeco_lite.toy.evaluation.evaluate_detailizer`: Strict-/Loose-IoU, the toy judge's style score,
 ms per detailization) and writes the result into the metadata (``eval``) and next to it as ``<name>.json``.
 Previews, the resumable ``checkpoint.pt`` and the log of each run go to ``--run-root/<name>/``.
 
@@ -64,7 +64,7 @@ def evaluate(path: Path, n_shapes: int = EVAL_SHAPES) -> dict:
     import numpy as np
 
     from artdeco_lite.api import load_detailizer
-    from artdeco_lite.apps.demo import evaluate_detailizer, judge_missing, summarize, test_shapes
+    from artdeco_lite.toy.evaluation import evaluate_detailizer, judge_missing, summarize, test_shapes
 
     det = load_detailizer(path)
     meta = det.metadata

@@ -89,7 +89,7 @@ def test_bad_input_raises_clear_error(density, coarse, match):
 
 def test_style_score_wrapper_delegates_to_judge():
     judge = pytest.importorskip("artdeco_lite.toy.judge")
-    from artdeco_lite.metrics import render_fid, style_score
+    from artdeco_lite.toy.evaluation import render_fid, style_score
 
     torch.manual_seed(0)
     net = judge.JudgeNet().eval()  # random weights: the wrapper must pass everything through unchanged

@@ -13,7 +13,8 @@ from artdeco_lite.losses import mask_loss, sds_loss
 from artdeco_lite.networks import Detailizer, DetailizerConfig
 from artdeco_lite.render import render, render_coarse_opacity
 from artdeco_lite.toy.shapes import make_shape, simple_shape
-from artdeco_lite.train import TrainConfig, coarse_target, train_detailizer
+from artdeco_lite.toy.training import train_detailizer
+from artdeco_lite.train import TrainConfig, coarse_target
 
 PROMPT = "a red chair"
 K8 = 8

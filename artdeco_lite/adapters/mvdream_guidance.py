@@ -28,7 +28,7 @@ import torch.nn.functional as F
 
 from ..diffusion import NoiseSchedule
 from ..guidance import Guidance
-from ..toy.toy_prior import camera_condition  # c2w (N, 4, 4) -> MVDream's (N, 16) condition
+from ..cameras import mvdream_camera_condition  # c2w (N, 4, 4) -> MVDream's (N, 16) condition
 
 __all__ = ["MVDreamGuidance", "REQUIRED_METHODS"]
 
@@ -140,7 +140,7 @@ class MVDreamGuidance(Guidance):
         if cond.shape[0] != n:
             raise ValueError(f"cond must have one row per image (N = {n}); got {tuple(cond.shape)}")
         t = torch.as_tensor(t, dtype=torch.long, device=x_t.device).reshape(-1).expand(n)
-        cam = camera_condition(c2w)  # cameras.mvdream_camera_condition: unit-normalised translation, (N, 16)
+        cam = mvdream_camera_condition(c2w)  # unit-normalised translation, (N, 16)
         p = self._param()
         dtype = p.dtype if p is not None else x_t.dtype
         ctx = {"context": cond.to(dtype), "camera": cam.to(x_t.device, dtype), "num_frames": self.num_views}

@@ -102,7 +102,8 @@ def cmd_train(args) -> int:
 
     cats = prompt_categories(args.prompt)  # before any slow work; "furniture" -> ("chair", "table")
     from ..toy.toy_prior import load_toy_prior
-    from ..train import TrainConfig, train_detailizer
+    from ..toy.training import train_detailizer
+    from ..train import TrainConfig
 
     out = Path(args.out) if args.out else Path("outputs") / "checkpoints" / f"{_slug(args.prompt)}.pt"
     if out.suffix != ".pt":
@@ -152,7 +153,7 @@ def _slug(text: str) -> str:
 
 def cmd_evaluate(args) -> int:
     from ..api import list_detailizers, load_detailizer
-    from .demo import (SUMMARY_COLUMNS, TABLE_LEGEND, evaluate_detailizer, format_table, judge_missing, summarize,
+    from ..toy.evaluation import (SUMMARY_COLUMNS, TABLE_LEGEND, evaluate_detailizer, format_table, judge_missing, summarize,
                        test_shapes)
 
     if args.n_shapes < 1:

@@ -109,8 +109,8 @@ def evaluation_sets(cfg: ReproduceConfig, k: int = 16) -> dict[str, list[tuple[s
 # --------------------------------------------------------------------------- one job (runs in a worker)
 def _score(density, albedo, v, prompt, size, n_samples) -> tuple[dict, torch.Tensor]:
     """Strict/Loose-IoU + style of one detailed shape, and its 4 canonical views (4, 3, size, size)."""
-    from .demo import render_views
-    from ..metrics import structure_scores, style_score
+    from ..metrics import structure_scores
+    from ..toy.evaluation import render_views, style_score
 
     s, views = structure_scores(density, v), render_views(density, albedo, size, n_samples)
     inside = np.asarray(density)[np.asarray(density) > 0]  # why an IoU is 0: how dense the output gets at all
@@ -123,7 +123,8 @@ def _run_job(job: dict) -> dict:
     curves (per-step losses), rows {set: [per-shape metrics]}, views {set: (n, 4, 3, H, W)}."""
     from ..baseline import optimize_per_shape
     from ..toy.toy_prior import load_toy_prior
-    from ..train import TrainConfig, train_detailizer
+    from ..toy.training import train_detailizer
+    from ..train import TrainConfig
 
     torch.set_num_threads(1)
     g, cfg = job["guidance"], TrainConfig(**job["config"])
@@ -198,7 +199,7 @@ def _merge(results: list[dict]) -> dict:
 
 def _entry(r: dict, ref_views: dict, seed: int) -> dict:
     """One run's JSON entry: means per set + Render-FID analogue vs the ground-truth views of the same shapes."""
-    from ..metrics import render_fid
+    from ..toy.evaluation import render_fid
 
     summary = {}
     for s, rows in r["rows"].items():
@@ -239,7 +240,7 @@ def table_rows(payload: dict) -> list[dict]:
 
 def format_markdown(payload: dict) -> str:
     """The result file as markdown: settings, the table (plain text in a code block), legend, runs."""
-    from .demo import format_table
+    from ..toy.evaluation import format_table
 
     st = payload["settings"]
     lines = [f"# reproduce: toy-world ablations, {payload['prompt']!r}", "",

@@ -1,0 +1,169 @@
+"""Evaluating detailizers in the toy world: test shapes, the canonical eval views, the structure scores and
+the toy judge's style score (the stand-in for the paper's CLIP score), and a plain-text table.
+
+Used by the demo, the CLI's ``evaluate``, ``reproduce``, the training scripts and the notebooks.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import torch
+
+from ..metrics import structure_scores
+
+__all__ = ["test_shapes", "render_views", "render_coarse", "judge_missing", "evaluate_detailizer", "style_score",
+           "render_fid", "format_table", "summarize", "TABLE_LEGEND", "SUMMARY_COLUMNS"]
+
+
+def say(cfg, msg: str) -> None:
+    """Print ``msg`` and remember it in ``cfg.messages`` (DemoConfig), when a cfg is given."""
+    print(msg, flush=True)
+    if cfg is not None:
+        cfg.messages.append(msg)
+
+
+# --------------------------------------------------------------------------- inputs
+def test_shapes(category: str, n: int, k: int = 16, cfg: DemoConfig | None = None,
+                split: str = "test") -> list[tuple[str, np.ndarray]]:
+    """``n`` shapes evenly spaced over a coarse split of ``category``, as (label, bool (k, k, k)) pairs.
+
+    Falls back to procedural shapes (:func:`artdeco_lite.toy.shapes.make_shape`, seeds 1000+ for "test", 0+
+    otherwise) when the dataset module or that category's file is not available.
+    """
+    try:
+        from .datasets import load_coarse_dataset
+
+        grids = np.asarray(load_coarse_dataset(category, k=k, split=split))
+    except (ImportError, FileNotFoundError) as e:
+        from .shapes import make_shape
+
+        s0 = 1000 if split == "test" else 0
+        if cfg is not None:
+            say(cfg, f"note: no coarse {split} set for {category} ({' '.join(str(e).split())}); using procedural "
+                     f"shapes (seeds {s0}+)")
+        return [(f"{category}_s{s0 + i}", make_shape(category, k=k, seed=s0 + i)) for i in range(n)]
+    idx = np.unique(np.linspace(0, len(grids) - 1, min(n, len(grids))).round().astype(int))  # spread over the split
+    return [(f"{category}_{split}{i}", grids[i].astype(bool)) for i in idx]
+
+
+# --------------------------------------------------------------------------- rendering
+def render_views(density, albedo, size: int = 64, n_samples: int = 96) -> torch.Tensor:
+    """The 4 canonical eval views (azimuth 0/90/180/270, elevation 15) -> rgb (4, 3, size, size) in [0, 1]."""
+    from ..cameras import canonical_views
+    from ..render import render
+
+    with torch.no_grad():
+        return render(density, albedo, canonical_views(), size, size, n_samples=n_samples).rgb.clamp(0, 1)
+
+
+def render_coarse(voxels, size: int = 64, n_samples: int = 96) -> np.ndarray:
+    """Coarse voxels from a 3/4 front view (azimuth -60, elevation 25), grey, shaded -> (size, size, 3) in [0, 1].
+
+    The renderer has no lighting (albedo only, as in the paper), so a uniform grey grid would render as a flat
+    silhouette; Lambertian shading from depth-map normals makes its structure readable.
+    """
+    from ..cameras import cameras_from_spherical
+    from ..render import COARSE_DENSITY, render
+    from ..voxels import upsample_nearest
+
+    dens = upsample_nearest(np.asarray(voxels, np.float32), 4) * COARSE_DENSITY
+    grey = np.ones(dens.shape + (3,), np.float32)
+    with torch.no_grad():
+        out = render(dens, grey, cameras_from_spherical(25.0, -60.0, 3.0, 40.0), size, size, n_samples=n_samples)
+    op = out.opacity[0, 0].numpy()
+    z = np.where(op > 1e-3, out.depth[0, 0].numpy() / np.maximum(op, 1e-3), 0.0)
+    gy, gx = np.gradient(z * size / 2.0)  # depth slope per pixel, roughly in world units
+    n = np.stack([-gx, -gy, np.ones_like(z)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    shade = 0.3 + 0.6 * np.clip(n @ np.array([-0.45, -0.45, 0.77]), 0, 1)  # light from the upper left
+    grey_img = op * shade + (1 - op)  # composite on white
+    return np.repeat(np.clip(grey_img, 0, 1)[..., None], 3, axis=-1)
+
+
+# --------------------------------------------------------------------------- evaluation
+def judge_missing() -> str | None:
+    """None if the toy judge (module + weights) loads, else why not (one line)."""
+    try:
+        from .judge import load_judge
+
+        load_judge()
+    except (ImportError, FileNotFoundError, ValueError, OSError) as e:
+        return f"style score n/a: the toy judge is not available ({' '.join(str(e).split())})"
+    return None
+
+
+def evaluate_detailizer(det, shapes, prompt: str, image_size: int = 64, n_samples: int = 96, style: bool = True,
+                        keep: bool = False, progress: str | None = None) -> list[dict]:
+    """Detailize each (label, voxels) in ``shapes`` and score it.
+
+    Returns one dict per shape: label, strict_iou, loose_iou, style (toy judge; nan without it), ms (wall
+    time of ``det.detailize``), and with ``keep`` also coarse, density, albedo and views (4, 3, H, W).
+    """
+    from tqdm.auto import tqdm
+
+    judge_ok = style and bool(prompt) and judge_missing() is None
+    det.detailize(shapes[0][1])  # warm-up (allocations, kernel selection) so ms is the steady state
+    rows = []
+    for label, v in tqdm(shapes, desc=progress or "detailize", leave=False, disable=progress is None):
+        t0 = time.perf_counter()
+        density, albedo = det.detailize(v)
+        ms = (time.perf_counter() - t0) * 1e3
+        s = structure_scores(density, v)
+        row = {"label": label, "strict_iou": s.strict_iou, "loose_iou": s.loose_iou, "ms": ms, "style": math.nan}
+        if judge_ok or keep:
+            views = render_views(density, albedo, image_size, n_samples)
+            if judge_ok:
+                row["style"] = style_score(views, prompt)  # toy CLIP-score analogue, in [0, 100]
+            if keep:
+                row.update(coarse=v, density=density, albedo=albedo, views=views)
+        rows.append(row)
+    return rows
+
+
+def format_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
+    """Plain-text table. columns: (key, header, format spec); nan prints as n/a."""
+    def cell(r, key, spec):
+        x = r.get(key, "")
+        if isinstance(x, float) and math.isnan(x):
+            return "n/a"
+        return format(x, spec) if spec else str(x)
+
+    cells = [[h for _, h, _ in columns]] + [[cell(r, k, s) for k, _, s in columns] for r in rows]
+    widths = [max(len(c[i]) for c in cells) for i in range(len(columns))]
+    lines = ["  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(line, widths)))
+             for line in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+TABLE_LEGEND = ("Strict-IoU = |v & v'| / |v | v'|, Loose-IoU = |v & v'| / |v|  (v' = density > 30 max-pooled to k; "
+                "supplementary 'Evaluation metrics')\n"
+                "style = the toy judge's CLIP-score analogue, 100 * p(prompt's style | view), chance 12.5\n"
+                "ms/shape = one detailization (k^3 -> (4k)^3) on this machine")
+
+SUMMARY_COLUMNS = [("detailizer", "detailizer", ""), ("prompt", "prompt", ""), ("n", "shapes", "d"),
+                   ("strict_iou", "Strict-IoU", ".3f"), ("loose_iou", "Loose-IoU", ".3f"),
+                   ("style", "style", ".1f"), ("ms", "ms/shape", ".1f")]
+
+
+def summarize(name: str, prompt: str, rows: list[dict]) -> dict:
+    """Means over shapes of one detailizer's rows (for :data:`SUMMARY_COLUMNS`)."""
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("strict_iou", "loose_iou", "style", "ms")}
+    return {"detailizer": name, "prompt": prompt or "-", "n": len(rows), **mean}
+
+
+# --------------------------------------------------------------------------- the toy judge's scores
+def style_score(images, prompt: str, **kwargs) -> float:
+    """The toy judge's CLIP-score analogue of rendered views ``images`` (N, 3, H, W) for ``prompt``, in [0, 100]."""
+    from . import judge
+
+    return float(judge.style_score(images, prompt, **kwargs))
+
+
+def render_fid(a, b, **kwargs) -> float:
+    """The toy judge's Render-FID analogue between two image sets (see :func:`artdeco_lite.toy.judge.render_fid`)."""
+    from . import judge
+
+    return float(judge.render_fid(a, b, **kwargs))
