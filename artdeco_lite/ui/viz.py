@@ -232,3 +232,72 @@ def cameras_plotter(cameras, voxels=None, plotter: pv.Plotter | None = None, fru
         p.camera_position = [(6.5, -7.5, 5.5), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)]
         p.reset_camera()  # keep the direction, fit the cameras and the box
     return p
+
+
+def pipeline_figure(figsize=(13.0, 4.6)):
+    """The ART-DECO training pipeline as a box-and-arrow diagram (paper §3.1-3.2, Eq. (1)-(3)); returns the Figure.
+
+    coarse voxels v -> G_d, G_a and the structure mask v_m -> fields v_d, v_a -> renderer R (one group of 4 cameras)
+    -> images x_i and masks m_i; x_i noised at t -> frozen prior with CFG -> x0_hat -> L_SDS (Eq. (1)); m_i vs the
+    coarse masks m_hat_i -> L_reg (Eq. (2)); L = L_SDS + lambda_reg L_reg (Eq. (3)); gradients flow back to the CNNs.
+    """
+    from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
+
+    fig, ax = plt.subplots(figsize=figsize)
+    ax.set_xlim(0, 13.8); ax.set_ylim(0, 4.5); ax.axis("off")
+    colours = {"data": "#e8e8e8", "net": "#cfe2ff", "fixed": "#fde2c4", "prior": "#f8d0d0", "loss": "#d4f0d4"}
+
+    def box(x, y, text, kind, w=1.7, h=0.72):
+        ax.add_patch(FancyBboxPatch((x - w / 2, y - h / 2), w, h, boxstyle="round,pad=0.04", fc=colours[kind],
+                                    ec="0.3", lw=1))
+        ax.text(x, y, text, ha="center", va="center", fontsize=8)
+        return x, y, w, h
+
+    def arrow(a, b, text=None, style="-|>", ls="-", rad=0.0, dy=0.14, colour="0.2", horizontal=None):
+        (xa, ya, wa, ha), (xb, yb, wb, hb) = a, b
+        # leave a box on the side facing the other box (or as told)
+        if horizontal if horizontal is not None else abs(xb - xa) * 0.72 >= abs(yb - ya) * 1.7:
+            p, q = (xa + np.sign(xb - xa) * wa / 2, ya), (xb - np.sign(xb - xa) * wb / 2, yb)
+        else:
+            p, q = (xa, ya + np.sign(yb - ya) * ha / 2), (xb, yb - np.sign(yb - ya) * hb / 2)
+        ax.add_patch(FancyArrowPatch(p, q, arrowstyle=style, mutation_scale=11, lw=1, ls=ls, color=colour,
+                                     connectionstyle=f"arc3,rad={rad}"))
+        if text:
+            ax.text((p[0] + q[0]) / 2, (p[1] + q[1]) / 2 + dy, text, ha="center", va="bottom", fontsize=7,
+                    color=colour)
+
+    v = box(0.9, 2.9, "coarse voxels $v$\n$k^3$, binary", "data", w=1.5)
+    vm = box(3.0, 4.15, r"mask $v_m = \uparrow\!\mathrm{dil}(v)$, §3.1", "fixed", w=2.0, h=0.5)
+    gd = box(3.0, 3.2, r"$G_d$ (3D CNN)" "\n" r"softplus $\cdot\, v_m$ = $v_d$", "net")
+    ga = box(3.0, 2.3, r"$G_a$ (3D CNN)" "\n" r"sigmoid = $v_a$", "net")
+    rend = box(5.5, 2.75, "renderer $\\mathbf{R}$\none group of 4\nMVDream cameras $\\mathbf{c}_i$", "fixed",
+               w=1.9, h=1.0)
+    noise = box(7.9, 3.6, r"$x_t = \alpha_t x_i + \sigma_t \epsilon$" "\n" r"$t \sim U(t_{min}, t_{max})$",
+                "fixed", w=1.9)
+    prior = box(10.3, 3.6, "frozen prior $\\epsilon_\\theta(x_t; y, \\mathbf{c}_i, t)$\nwith CFG scale $s$ -> $\\hat x_i$",
+                "prior", w=2.3)
+    sds = box(12.75, 3.6, r"$\mathcal{L}_{SDS} = \|x_i - \mathrm{sg}(\hat x_i)\|^2$" "\n" "Eq. (1)", "loss", w=1.95)
+    coarse = box(5.5, 0.95, "coarse masks $\\hat m_i$ = $\\mathbf{R}$(coarse\nvoxels at density 100)", "fixed",
+                 w=2.2)
+    reg = box(10.3, 1.6, r"$\mathcal{L}_{reg} = \|m_i - \hat m_i\|^2$" "\n" "Eq. (2)", "loss", w=1.9)
+    total = box(12.75, 1.6, r"$\mathcal{L} = \mathcal{L}_{SDS} + \lambda_{reg}\mathcal{L}_{reg}$" "\n"
+                r"Eq. (3), $\lambda_{reg}: 10^4 \to 10$", "loss", w=1.95, h=0.9)
+
+    arrow(v, gd); arrow(v, ga); arrow(v, vm); arrow(vm, gd)
+    arrow(gd, rend, "$v_d$"); arrow(ga, rend, "$v_a$", dy=-0.3)
+    arrow(rend, noise, "images $x_i$"); arrow(noise, prior); arrow(prior, sds)
+    arrow(rend, reg, "opacity $m_i$", dy=0.05)
+    arrow(v, coarse, rad=0.3, horizontal=True); arrow(coarse, reg, r"$\hat m_i$", dy=0.05)
+    arrow(sds, total); arrow(reg, total)
+    blue = "tab:blue"
+    ax.plot([12.75, 12.75, 3.7], [1.15, 0.3, 0.3], ls="--", lw=1, color=blue)  # under everything, back to the CNNs
+    ax.add_patch(FancyArrowPatch((3.7, 0.3), (3.7, 1.78), arrowstyle="-|>", mutation_scale=11, lw=1, ls="--",
+                                 color=blue))
+    ax.text(9.0, 0.38, "backprop through $\\mathbf{R}$ into $G_d$, $G_a$ only (prior frozen; $\\hat x_i$, $\\hat m_i$ "
+            "detached); optimiser step", ha="center", va="bottom", fontsize=7, color=blue)
+    ax.add_patch(FancyBboxPatch((2.0, 1.85), 2.0, 1.8, boxstyle="round,pad=0.05", fc="none", ec=blue, lw=0.8,
+                                ls=":"))
+    ax.text(3.0, 1.74, "the detailizer (trained)", ha="center", va="top", fontsize=7, color=blue)
+    ax.set_title("ART-DECO training: one step (paper §3.1-3.2)", fontsize=10)
+    fig.tight_layout()
+    return fig
