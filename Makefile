@@ -38,9 +38,9 @@ test-fast: setup
 lab: setup
 	$(VENV)/bin/jupyter lab notebooks/
 
-# Re-execute every notebook in place (stores outputs for readers).
+# Re-execute every notebook and the answer keys in place (stores outputs for readers; student versions stay output-free).
 notebooks: setup
-	for nb in notebooks/*.ipynb; do $(VENV)/bin/jupyter nbconvert --to notebook --execute --inplace "$$nb" || exit 1; done
+	for nb in notebooks/*.ipynb notebooks/answers/*.ipynb; do $(VENV)/bin/jupyter nbconvert --to notebook --execute --inplace "$$nb" || exit 1; done
 
 benchmarks: setup
 	for b in benchmarks/*.py; do $(PY) "$$b" || exit 1; done
