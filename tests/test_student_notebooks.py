@@ -110,3 +110,14 @@ def test_nbval_does_not_collect_student_notebooks():
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     assert "01_coarse_shapes_and_masks.ipynb" in out.stdout
     assert "student" not in out.stdout
+
+
+def test_pipeline_figure_names_every_stage():
+    import matplotlib.pyplot as plt
+    from artdeco_lite.ui.viz import pipeline_figure
+
+    fig = pipeline_figure()
+    text = " ".join(t.get_text() for t in fig.axes[0].texts)
+    for part in ("coarse voxels", "G_d", "G_a", "v_m", "renderer", "CFG", "Eq. (1)", "Eq. (2)", "Eq. (3)", "backprop"):
+        assert part in text, part
+    plt.close(fig)
