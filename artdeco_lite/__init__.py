@@ -31,7 +31,7 @@ from .toy.training import train_detailizer
 from .train import TrainConfig
 from .voxels import structure_mask
 
-__version__ = "0.1.0"
+__version__ = "0.1.0"  # the one version source: pyproject.toml reads it (dynamic = ["version"])
 
 __all__ = [
     "Detailizer", "load_detailizer", "list_detailizers", "detailizer_info", "export_mesh",

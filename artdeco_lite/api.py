@@ -14,7 +14,7 @@ import dataclasses
 import os
 from pathlib import Path
 
-from .paths import data_dir
+from .paths import data_dir, missing_data_error
 
 __all__ = ["DATA_DIR", "CHECKPOINT_DIR", "list_detailizers", "resolve_detailizer", "load_detailizer",
            "detailizer_info"]
@@ -23,11 +23,17 @@ DATA_DIR = data_dir()  # artdeco_lite.paths: $ARTDECO_DATA_DIR, the installed pa
 CHECKPOINT_DIR = DATA_DIR / "checkpoints"  # shipped detailizers: <name>.pt
 
 
-def list_detailizers(checkpoint_dir=None) -> list[str]:
-    """Names (file stems) of the shipped detailizers ``data/checkpoints/*.pt``, sorted; [] if there are none."""
+def list_detailizers(checkpoint_dir=None, missing_ok: bool = False) -> list[str]:
+    """Names (file stems) of the shipped detailizers ``data/checkpoints/*.pt``, sorted; [] if the folder has none.
+
+    A missing folder raises FileNotFoundError naming ``$ARTDECO_DATA_DIR`` (the data did not install or the
+    variable points elsewhere), unless ``missing_ok`` (then []: for callers with a fallback, e.g. the editor).
+    """
     d = Path(checkpoint_dir) if checkpoint_dir is not None else CHECKPOINT_DIR
     if not d.is_dir():
-        return []
+        if missing_ok:
+            return []
+        raise missing_data_error(d, "checkpoints/")
     return sorted(p.stem for p in d.glob("*.pt") if p.is_file() and not p.name.startswith("."))
 
 
@@ -41,7 +47,7 @@ def resolve_detailizer(name_or_path, checkpoint_dir=None) -> Path:
     """
     s = os.fspath(name_or_path)
     d = Path(checkpoint_dir) if checkpoint_dir is not None else CHECKPOINT_DIR
-    names = list_detailizers(d)
+    names = list_detailizers(d, missing_ok=True)  # an explicit path still works without the data
     if s in names:
         return d / f"{s}.pt"
     looks_like_path = s.endswith(".pt") or os.sep in s or "/" in s

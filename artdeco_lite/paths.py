@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["DATA_ENV", "OUTPUT_ENV", "data_dir", "data_path", "output_dir", "repo_root"]
+__all__ = ["DATA_ENV", "OUTPUT_ENV", "data_dir", "data_path", "missing_data_error", "output_dir", "repo_root"]
 
 DATA_ENV = "ARTDECO_DATA_DIR"
 OUTPUT_ENV = "ARTDECO_OUTPUT_DIR"
@@ -40,13 +40,19 @@ def data_dir() -> Path:
 
 
 def data_path(*parts: str, must_exist: bool = False) -> Path:
-    """``data_dir() / parts``; with ``must_exist`` a missing file raises one clear FileNotFoundError."""
+    """``data_dir() / parts``; with ``must_exist`` a missing file raises :func:`missing_data_error`."""
     p = data_dir().joinpath(*parts)
     if must_exist and not p.exists():
-        raise FileNotFoundError(f"{p} not found: artdeco-lite looks for its data in ${DATA_ENV}, then in the "
-                                f"installed package, then in the checkout's data/ folder; set {DATA_ENV} to a "
-                                f"folder holding {'/'.join(parts)}")
+        raise missing_data_error(p, "/".join(parts))
     return p
+
+
+def missing_data_error(path, what: str, hint: str = "") -> FileNotFoundError:
+    """The one clear error for shipped data that is not there: where it was looked for and the variable to set
+    (``hint``: how to make the file instead, appended)."""
+    return FileNotFoundError(f"{path} not found: artdeco-lite looks for its data in ${DATA_ENV}, then in the "
+                             f"installed package, then in the checkout's data/ folder; set {DATA_ENV} to a "
+                             f"folder holding {what}" + (f", or {hint}" if hint else ""))
 
 
 def output_dir() -> Path:

@@ -25,7 +25,9 @@ def test_data_dir_is_the_repository_data_folder():
 
 def test_list_is_sorted_stems_of_pt_files(ckpt_dir, tmp_path):
     assert api.list_detailizers(ckpt_dir) == ["a_wooden_chair", "zebra_chair"]
-    assert api.list_detailizers(tmp_path / "missing") == []
+    assert api.list_detailizers(tmp_path / "missing", missing_ok=True) == []
+    with pytest.raises(FileNotFoundError, match="ARTDECO_DATA_DIR"):  # missing data is said, not hidden as []
+        api.list_detailizers(tmp_path / "missing")
 
 
 def test_load_by_name_and_by_path_give_the_same_weights(ckpt_dir):

@@ -47,7 +47,7 @@ def shipped_or_untrained(cfg: DemoConfig) -> list[tuple[str, object]]:
     """(name, Detailizer) for every shipped checkpoint, or one untrained ``Detailizer(width=8)``."""
     from ..networks import Detailizer
 
-    names = list_detailizers()
+    names = list_detailizers(missing_ok=True)  # no data: the untrained fallback below
     if names:
         return [(n, load_detailizer(n)) for n in names]
     say(cfg, "NOTE: no trained detailizer is shipped in data/checkpoints yet -- running an UNTRAINED "

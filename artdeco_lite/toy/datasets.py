@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..paths import data_path
+from ..paths import data_path, missing_data_error
 from ..augment import augment, merge
 from .shapes import CATEGORIES, make_shape, shape_info
 
@@ -49,7 +49,10 @@ def _path(category: str, k: int, root) -> Path:
         raise ValueError(f"unknown category {category!r}; expected one of {CATEGORIES}")
     p = Path(root or DATA_DIR) / f"{category}_k{k}.npz"
     if not p.exists():
-        raise FileNotFoundError(f"{p} not found; run `python scripts/make_coarse_dataset.py` to generate it")
+        hint = "run `python scripts/make_coarse_dataset.py` to generate it"
+        if root is None:
+            raise missing_data_error(p, f"shapes/{p.name}", hint)
+        raise FileNotFoundError(f"{p} not found; {hint}")
     return p
 
 

@@ -25,7 +25,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..paths import data_path
+from ..paths import data_path, missing_data_error
 from .shapes import CATEGORIES
 from .styles import STYLES
 from .text import parse_prompt
@@ -79,8 +79,10 @@ def load_judge(path=None) -> JudgeNet:
     key = str(p.resolve())
     if key not in _CACHE:
         if not p.exists():
-            raise FileNotFoundError(f"no judge weights at {p}; train them with `python scripts/train_judge.py` "
-                                    f"(needs the toy world from `python scripts/make_toy_world.py`)")
+            hint = "train them with `python scripts/train_judge.py` (needs `python scripts/make_toy_world.py`)"
+            if path is None:
+                raise missing_data_error(p, "judge/judge.pt", hint)
+            raise FileNotFoundError(f"no judge weights at {p}; {hint}")
         ck = torch.load(p, map_location="cpu", weights_only=True)
         cfg = ck["config"]
         net = JudgeNet(JudgeConfig(**{**cfg, "widths": tuple(cfg["widths"])}))

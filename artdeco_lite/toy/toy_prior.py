@@ -42,7 +42,7 @@ from ..cameras import mvdream_camera_condition
 from ..checkpointing import atomic_torch_save
 from ..diffusion import NoiseSchedule
 from ..guidance import Guidance
-from ..paths import data_path
+from ..paths import data_path, missing_data_error
 from .text import Tokenizer
 
 __all__ = ["ToyPriorConfig", "ToyMVUNet", "ToyMVDiffusion", "load_toy_prior", "DEFAULT_PRIOR_PATH",
@@ -321,10 +321,12 @@ class ToyMVDiffusion(Guidance):
 
 def load_toy_prior(path=None) -> ToyMVDiffusion:
     """The shipped toy prior (``data/toy_prior/toy_prior.pt`` by default), in eval mode, frozen."""
+    hint = "train one with `python scripts/train_toy_prior.py` (see data/README.md for the exact command)"
+    if path is None and not DEFAULT_PRIOR_PATH.is_file():
+        raise missing_data_error(DEFAULT_PRIOR_PATH, "toy_prior/toy_prior.pt", hint)
     path = Path(path) if path is not None else DEFAULT_PRIOR_PATH
     if not path.is_file():
-        raise FileNotFoundError(f"no toy prior at {path}; train one with `python scripts/train_toy_prior.py` "
-                                "(see data/README.md for the exact command)")
+        raise FileNotFoundError(f"no toy prior at {path}; {hint}")
     model = ToyMVDiffusion.load(path).eval()
     model.requires_grad_(False)
     return model

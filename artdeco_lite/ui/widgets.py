@@ -121,7 +121,7 @@ def detailizer_choices() -> list[str]:
     """Names of the shipped detailizers (``data/checkpoints``, :data:`DEFAULT_DETAILIZER` first), then UNTRAINED."""
     from ..api import list_detailizers
 
-    names = list_detailizers()
+    names = list_detailizers(missing_ok=True)  # no data: UNTRAINED only
     names = sorted(names, key=lambda n: n != DEFAULT_DETAILIZER)  # stable: the rest stay alphabetical
     return [*names, UNTRAINED]
 
