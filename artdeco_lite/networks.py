@@ -135,9 +135,12 @@ class Detailizer(nn.Module):
         self.G_d = UpsampleCNN(1, 1, config.width, config.leaky_slope)
         self.G_a = UpsampleCNN(1, config.albedo_channels, config.width, config.leaky_slope)
         self.metadata: dict = {}
-        self.last_path: str | None = None  # which kernels `detailize` used last ("bf16+channels_last" or "fp32")
-        self.last_crop = None  # the coarse box `detailize` ran the CNNs on last ((x0, x1), (y0, y1), (z0, z1)) or None
-        self.last_sparse: bool | None = None  # whether `detailize` evaluated the fine layers only inside the mask
+        # Informational only, written after each `detailize` (never read back: with several threads they describe
+        # whichever call finished last): the kernels ("bf16+channels_last" or "fp32"), the coarse crop box
+        # ((x0, x1), (y0, y1), (z0, z1)) or None = the whole grid, and whether the fine layers ran sparsely.
+        self.last_path: str | None = None
+        self.last_crop = None
+        self.last_sparse: bool | None = None
 
     # ------------------------------------------------------------------ differentiable path (trainer)
     def mask(self, v: torch.Tensor) -> torch.Tensor:
@@ -186,20 +189,24 @@ class Detailizer(nn.Module):
         albedo : float32 (K, K, K, 3) in [0, 1]  (0 outside what was computed -- the crop, or with ``sparse`` the
             mask; those voxels carry no density)
 
-        ``self.last_path`` / ``last_crop`` / ``last_sparse`` then say which kernels, crop and evaluation it used.
+        Runs on the device the weights are on (``det.to("cuda")`` first for a GPU; numpy in and out either way).
+        Thread-safe: one detailizer may serve several threads (an eval-mode detailizer; nothing per call is kept
+        on it but the informational ``last_path`` / ``last_crop`` / ``last_sparse``).
         """
         from .fast import fastpath  # local import: fastpath imports this module's names
 
         device = next(self.parameters()).device
         v = torch.from_numpy(validate_voxels(voxels).astype(np.float32))[None, None].to(device)
         was_training = self.training
-        self.eval()
+        if was_training:  # (the shipped detailizers load in eval mode: no mode flip shared between threads)
+            self.eval()
         try:
-            density, albedo, path = fastpath.run_detailizer(self, v, fast=fast, crop=crop, sparse=sparse)
+            out = fastpath.run_detailizer(self, v, fast=fast, crop=crop, sparse=sparse)
         finally:
-            self.train(was_training)
-        self.last_path = path
-        return density[0, 0].cpu().numpy(), np.ascontiguousarray(albedo[0].permute(1, 2, 3, 0).cpu().numpy())
+            if was_training:
+                self.train()
+        self.last_path, self.last_crop, self.last_sparse = out.path, out.crop, out.sparse
+        return out.density[0, 0].cpu().numpy(), np.ascontiguousarray(out.albedo[0].permute(1, 2, 3, 0).cpu().numpy())
 
     # ------------------------------------------------------------------ introspection
     def num_parameters(self) -> int:

@@ -140,3 +140,36 @@ def test_auto_follows_cpu_detection(monkeypatch):
     assert fastpath.choose_path(False) == fastpath.FP32_PATH
     with pytest.raises(ValueError, match="fast"):
         fastpath.choose_path("auto")
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_one_detailizer_shared_by_two_threads_returns_each_thread_its_own_shape(model, sparse):
+    """Issue 13 item 3: no per-call state on the model (it once kept the crop box in ``model.last_crop``)."""
+    import threading
+
+    from artdeco_lite.toy.shapes import make_shape
+
+    corner = np.zeros((16, 16, 16), bool)
+    corner[:4, :4, :4] = True  # a corner cube: a small crop; the chair's crop is the whole grid
+    shapes = {"chair": make_shape("chair", 16), "corner": corner}
+    ref = {n: model.detailize(v, sparse=sparse) for n, v in shapes.items()}
+    results = {n: [] for n in shapes}
+    start = threading.Barrier(len(shapes))
+
+    def work(name):
+        start.wait()
+        for _ in range(15):
+            try:
+                results[name].append(model.detailize(shapes[name], sparse=sparse))
+            except Exception as e:  # a crop box of the other thread can make the shapes disagree
+                results[name].append(e)
+
+    threads = [threading.Thread(target=work, args=(n,)) for n in shapes]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for name, got in results.items():
+        wrong = [i for i, r in enumerate(got) if isinstance(r, Exception) or not
+                 (np.array_equal(r[0], ref[name][0]) and np.array_equal(r[1], ref[name][1]))]
+        assert len(got) == 15 and not wrong, f"{name}: calls {wrong} of 15 differ from the single-thread result"

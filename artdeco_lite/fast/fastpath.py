@@ -29,7 +29,9 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
-import numpy as np
+import threading
+from typing import NamedTuple
+
 import torch
 import torch.nn.functional as F
 
@@ -37,7 +39,7 @@ from .sparse_cnn import SparsePlan, sparse_forward, sparse_plan
 from ..voxels import downsample_max_t
 
 __all__ = ["BF16_PATH", "FP32_PATH", "bf16_disabled", "bf16_is_fast", "choose_path", "describe", "crop_box",
-           "SparsePlan", "sparse_plan", "sparse_forward", "SPARSE_MIN_WIDTH", "run_detailizer"]
+           "SparsePlan", "sparse_plan", "sparse_forward", "SPARSE_MIN_WIDTH", "FastOutput", "run_detailizer"]
 
 BF16_PATH = "bf16+channels_last"
 FP32_PATH = "fp32"
@@ -109,18 +111,18 @@ def crop_box(mask: torch.Tensor, factor: int, margin: int) -> tuple[tuple[int, i
     """Coarse-voxel crop ``((x0, x1), (y0, y1), (z0, z1))`` covering the mask's support plus ``margin``.
 
     Args:
-        mask: (1, 1, K, K, K) structure mask.
+        mask: (1, 1, K, K, K) structure mask, on any device.
         factor: K / k.
         margin: receptive-field radius in coarse voxels.
     Returns:
         The box clamped to [0, k), or None where the mask is empty.
     """
     coarse = downsample_max_t(mask, factor)[0, 0] > 0  # (k, k, k) coarse cells touched by the mask
-    if not bool(coarse.any()):
+    idx = coarse.nonzero()  # (n, 3), on the mask's device (no .numpy(): CUDA tensors work too)
+    if idx.shape[0] == 0:
         return None
-    idx = np.argwhere(coarse.numpy())
     k = coarse.shape[0]
-    lo, hi = idx.min(0) - margin, idx.max(0) + 1 + margin
+    lo, hi = (idx.amin(0) - margin).tolist(), (idx.amax(0) + 1 + margin).tolist()
     return tuple((max(0, int(a)), min(k, int(b))) for a, b in zip(lo, hi))
 
 
@@ -128,62 +130,92 @@ def crop_box(mask: torch.Tensor, factor: int, margin: int) -> tuple[tuple[int, i
 SPARSE_MIN_WIDTH = 16  # auto: below this width the GEMMs are too narrow and the dense convs win (measured, 2 cores)
 
 
+_LAYOUT_LOCK = threading.Lock()
+_LAYOUT_USERS: dict[int, int] = {}  # id(model) -> calls inside _kernels now (several threads may share a model)
+
+
 @contextlib.contextmanager
 def _kernels(model: torch.nn.Module, path: str):
-    """Autocast + channels_last weights for the dense bf16 forward; restores the weights' layout afterwards."""
+    """Autocast + channels_last weights for the dense bf16 forward; restores the weights' layout afterwards.
+
+    Reentrant: the first of several concurrent calls on one model switches the layout, the last switches it back
+    (the layout changes no value, only which kernels run).
+    """
     if path != BF16_PATH:
         yield
         return
-    model.to(memory_format=torch.channels_last_3d)
+    with _LAYOUT_LOCK:
+        if _LAYOUT_USERS.get(id(model), 0) == 0:
+            model.to(memory_format=torch.channels_last_3d)
+        _LAYOUT_USERS[id(model)] = _LAYOUT_USERS.get(id(model), 0) + 1
     try:
         with torch.autocast("cpu", dtype=torch.bfloat16):
             yield
     finally:
-        model.to(memory_format=torch.contiguous_format)
+        with _LAYOUT_LOCK:
+            _LAYOUT_USERS[id(model)] -= 1
+            if _LAYOUT_USERS[id(model)] == 0:
+                del _LAYOUT_USERS[id(model)]
+                model.to(memory_format=torch.contiguous_format)
 
 
-def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool = True, sparse: bool | None = None):
+class FastOutput(NamedTuple):
+    """What :func:`run_detailizer` returns: the fields and how they were computed (per call, nothing on the model)."""
+
+    density: torch.Tensor  # (1, 1, K, K, K) float32
+    albedo: torch.Tensor  # (1, 3, K, K, K) float32, 0 outside what was computed
+    path: str  # BF16_PATH or FP32_PATH
+    crop: tuple | None  # the coarse box ((x0, x1), (y0, y1), (z0, z1)) the CNNs ran on; None = the whole grid
+    sparse: bool  # whether the fine layers ran only where the mask's outputs depend on them
+
+
+def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool = True,
+                   sparse: bool | None = None) -> FastOutput:
     """Inference forward of a :class:`~artdeco_lite.networks.Detailizer` on one grid.
+
+    Reentrant: every per-call value is a local (one model may serve several threads). Any device: on CUDA the
+    kernels are fp32 (the bf16 autocast here is oneDNN's, CPU-only), the crop is computed on the device, and the
+    sparse index plan on the CPU, then moved.
 
     Args:
         model: the detailizer (already in eval mode; call under ``torch.inference_mode``).
-        v: (1, 1, k, k, k) float occupancy.
+        v: (1, 1, k, k, k) float occupancy, on the model's device.
         fast: kernels, see :func:`choose_path`.
         crop: run on the mask's bounding box + receptive field only (exact inside the mask).
         sparse: evaluate the four fine layers only where the mask's outputs depend on them (exact inside the
             mask; albedo is then 0 outside the mask, where the density is 0 anyway). None: with ``crop`` where
-            it pays (width >= SPARSE_MIN_WIDTH); ``crop=False`` alone is the dense whole-grid forward.
+            it pays (CPU, width >= SPARSE_MIN_WIDTH); ``crop=False`` alone is the dense whole-grid forward.
     Returns:
-        density (1, 1, K, K, K) float32, albedo (1, 3, K, K, K) float32 (0 outside what was computed), path str.
-        Also sets ``model.last_crop`` (the coarse box, None = the whole grid) and ``model.last_sparse``.
+        :class:`FastOutput` (density, albedo, path, crop, sparse).
     """
-    path = choose_path(fast) if v.device.type == "cpu" else FP32_PATH  # the bf16 autocast here is CPU-only
+    on_cpu = v.device.type == "cpu"
+    path = choose_path(fast) if on_cpu else FP32_PATH  # the bf16 autocast here is CPU-only
     if sparse is None:  # auto: only together with crop (crop=False is the dense whole-grid reference)
-        sparse = crop and model.config.width >= SPARSE_MIN_WIDTH
+        sparse = crop and on_cpu and model.config.width >= SPARSE_MIN_WIDTH
+    sparse = bool(sparse)
     f, k = model.config.factor, v.shape[-1]
     mask = model.mask(v)  # (1, 1, K, K, K)
     box = crop_box(mask, f, model.receptive_field()) if crop else None
-    model.last_crop = None if box is None or all(b == (0, k) for b in box) else box
-    model.last_sparse = bool(sparse)
+    used = None if box is None or all(b == (0, k) for b in box) else box  # None: the whole grid
     density = torch.zeros_like(mask)
     albedo = mask.new_zeros((1, model.config.albedo_channels) + mask.shape[2:])
     if crop and box is None:
-        return density, albedo, path  # empty mask: nothing to compute
-    (x0, x1), (y0, y1), (z0, z1) = model.last_crop or ((0, k),) * 3
+        return FastOutput(density, albedo, path, None, sparse)  # empty mask: nothing to compute
+    (x0, x1), (y0, y1), (z0, z1) = used or ((0, k),) * 3
     window = (..., slice(f * x0, f * x1), slice(f * y0, f * y1), slice(f * z0, f * z1))
     v_in, m_in = v[..., x0:x1, y0:y1, z0:z1], mask[window]
     if sparse:
-        plan = sparse_plan(m_in[0, 0] > 0)
+        plan = SparsePlan(*(t.to(v.device) for t in sparse_plan((m_in[0, 0] > 0).cpu())))  # indices: CPU-built
         dtype = torch.bfloat16 if path == BF16_PATH else torch.float32
         d, a = [sparse_forward(net, v_in, plan, dtype) for net in (model.G_d, model.G_a)]
         p = tuple((plan.out + plan.out.new_tensor([f * x0, f * y0, f * z0])).T)
         density[0, 0][p] = F.softplus(d[:, 0] + model.config.density_bias)  # §3.1: v_d = softplus(G_d(v)) * v_m
         albedo[0].permute(1, 2, 3, 0)[p] = torch.sigmoid(a)
-        return density, albedo, path
+        return FastOutput(density, albedo, path, used, sparse)
     with _kernels(model, path):  # dense forward (on the crop): heads casts the logits to float
         d, a = model.heads(v_in.contiguous(memory_format=torch.channels_last_3d if path == BF16_PATH
                                            else torch.contiguous_format), m_in)
-    if model.last_crop is None:
-        return d.contiguous(), a.contiguous(), path
+    if used is None:
+        return FastOutput(d.contiguous(), a.contiguous(), path, None, sparse)
     density[window], albedo[window] = d, a
-    return density, albedo, path
+    return FastOutput(density, albedo, path, used, sparse)
