@@ -67,7 +67,7 @@ def optimize_per_shape(coarse, guidance: Guidance, prompt: str | None = None, st
         raise ValueError(f"coarse has k = {v_np.shape[0]} but config.k = {cfg.k}")
     if not lr > 0:
         raise ValueError(f"lr must be > 0; got {lr!r}")
-    device = torch.device(cfg.device)
+    device = cfg.torch_device  # "auto": CUDA where there is one
     guidance.to(device).eval().requires_grad_(False)
     cond = guidance.encode_prompt([cfg.prompt]).to(device)
     v = torch.from_numpy(v_np.astype(np.float32))[None, None].to(device)

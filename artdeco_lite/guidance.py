@@ -68,6 +68,21 @@ class Guidance(nn.Module):
         """B prompts -> conditioning (B, ...). The empty string is the null (unconditional) prompt."""
         raise NotImplementedError
 
+    def null_cond(self, device: torch.device | str | None = None) -> torch.Tensor:
+        """``encode_prompt([""])`` (1, ...) on ``device``, encoded once per device and cached on this object.
+
+        CFG needs the null prompt at every SDS step; with a real MVDream each encode is an OpenCLIP forward, so
+        caching it leaves one text-encoder forward per run (the prompt's) instead of one per step. Assumes, as
+        every prior here has, that ``encode_prompt`` is a pure function of the prompt (a frozen text encoder);
+        a subclass whose encoder trains must ``self.__dict__.pop("_null_cache", None)`` after each update.
+        """
+        cache = self.__dict__.setdefault("_null_cache", {})  # plain attribute: not a buffer, not in state_dict
+        key = str(torch.device(device)) if device is not None else "default"
+        if key not in cache:
+            null = self.encode_prompt([""]).detach()
+            cache[key] = null.to(device) if device is not None else null
+        return cache[key]
+
     def predict_noise(self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor,
                       c2w: torch.Tensor | None = None) -> torch.Tensor:  # pragma: no cover - interface
         """Epsilon prediction. x_t (N, C, h, w); t (N,) long; cond (N, ...); c2w (N, 4, 4) or None."""
@@ -78,11 +93,11 @@ class Guidance(nn.Module):
                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Classifier-free guidance (Ho & Salimans): ``eps = eps_u + s (eps_c - eps_u)``.
 
-        Text and null branches run as one batch of 2N. Returns ``(eps_cfg, eps_text, eps_uncond)``,
-        each (N, C, h, w).
+        Text and null branches run as one batch of 2N; the null prompt is encoded once (:meth:`null_cond`).
+        Returns ``(eps_cfg, eps_text, eps_uncond)``, each (N, C, h, w).
         """
         n = x_t.shape[0]
-        null = self.encode_prompt([""]).to(cond.device)
+        null = self.null_cond(cond.device)
         null = null.expand(n, *null.shape[1:]) if null.shape[0] == 1 else null
         both = self.predict_noise(torch.cat([x_t, x_t]), torch.cat([t, t]), torch.cat([cond, null]),
                                   None if c2w is None else torch.cat([c2w, c2w]))

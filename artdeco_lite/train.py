@@ -171,7 +171,7 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
     from tqdm.auto import tqdm
 
     cfg = config
-    device = torch.device(cfg.device)
+    device = cfg.torch_device  # "auto": CUDA where there is one
     out_dir = Path(cfg.out_dir) if cfg.out_dir is not None else None
     sched = CurriculumSchedules(cfg.steps, cfg.stage1_steps)
     simple = None

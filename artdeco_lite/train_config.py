@@ -47,7 +47,7 @@ class TrainConfig:
     mask_target: str = "coarse"  # m_hat from the coarse voxels (paper) or the dilated structure mask (official)
     random_background_p: float = 0.5  # probability of one random background colour per step, else white
     seed: int = 0  # seeds the run's generator (cameras, shapes, jitter, t, noise) and the network init
-    device: str = "cpu"  # "cpu" or "cuda[:i]"
+    device: str = "cpu"  # "cpu", "cuda[:i]" or "auto" (CUDA where torch sees a GPU, else the CPU; see torch_device)
     num_threads: int | None = 1  # torch CPU threads during the run (None: torch's setting). A fixed count makes
     # runs repeatable (bit-identical resume needs one); on a busy 2-core machine 1 thread was 14x faster than 2
     # (OpenMP threads waiting on each other); on an idle many-core laptop None may be faster
@@ -90,8 +90,8 @@ class TrainConfig:
             bad("lambda_reg_scale", "must be a finite number >= 0")
         if not 0.0 <= self.random_background_p <= 1.0:
             bad("random_background_p", "must lie in [0, 1]")
-        if not (self.device == "cpu" or str(self.device).startswith("cuda")):
-            bad("device", 'must be "cpu" or "cuda[:i]"')
+        if not (self.device in ("cpu", "auto") or str(self.device).startswith("cuda")):
+            bad("device", 'must be "cpu", "cuda[:i]" or "auto"')
         if str(self.device).startswith("cuda") and not torch.cuda.is_available():
             bad("device", "asks for CUDA but torch.cuda.is_available() is False")
         if self.num_threads is not None and (int(self.num_threads) != self.num_threads or self.num_threads < 1):
@@ -107,6 +107,13 @@ class TrainConfig:
             self.categories = tuple(self.categories)
             if not self.categories:
                 bad("categories", "must name at least one category (or be None)")
+
+    @property
+    def torch_device(self) -> torch.device:
+        """``device`` resolved: "auto" -> cuda when ``torch.cuda.is_available()``, else cpu."""
+        if self.device == "auto":
+            return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        return torch.device(self.device)
 
     @property
     def stage1_steps(self) -> int:

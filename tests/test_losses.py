@@ -186,3 +186,30 @@ def test_bad_inputs_raise_clear_errors():
         sds_loss("v", guid, rgb, cond, None, t_range=(0.1, 0.9), guidance_scale=1.0)
     with pytest.raises(ValueError, match=r"\(N, 3, H, W\)"):
         sds_loss_x0(guid, rgb[:, :2], cond, None)
+
+
+def test_null_prompt_is_encoded_once_not_every_sds_step():
+    """One text-encoder forward per run for the null prompt (a real MVDream pays an OpenCLIP forward per encode)."""
+    from artdeco_lite.guidance import GaussianGuidance
+
+    class Counting(GaussianGuidance):
+        def encode_prompt(self, prompts):
+            self.__dict__.setdefault("calls", []).append(tuple(prompts))
+            return super().encode_prompt(prompts)
+
+    def run(g, forget):
+        gen, out = torch.Generator().manual_seed(0), []
+        for _ in range(5):
+            if forget:  # the old behaviour: encode the null prompt at every step
+                g.__dict__.pop("_null_cache", None)
+            out.append(sds_loss("x0", g, rgb, cond, None, t_range=(0.1, 0.9), guidance_scale=7.5,
+                                generator=gen).loss)
+        return torch.stack(out)
+
+    means = {"a chair": torch.full((3, 16, 16), 0.5)}
+    g, uncached = Counting(means, std=0.2), Counting(means, std=0.2)
+    cond, rgb = g.encode_prompt(["a chair"]), torch.rand(4, 3, 16, 16)
+    cached = run(g, forget=False)
+    assert g.calls == [("a chair",), ("",)]  # the null prompt: encoded at the first step, then cached
+    assert torch.equal(cached, run(uncached, forget=True)) and uncached.calls.count(("",)) == 5
+    assert not any("null" in k for k in g.state_dict())  # a plain attribute, not a buffer: checkpoints unchanged

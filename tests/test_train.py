@@ -176,3 +176,19 @@ def test_threads_restored_and_bf16_switch(monkeypatch):
     monkeypatch.setenv("ARTDECO_DISABLE_BF16", "1")  # the fast path's off switch also turns training bf16 off
     assert use_bf16_for(tiny(bf16=None), torch.device("cpu")) is False
     assert use_bf16_for(tiny(bf16=True), torch.device("cpu")) is True
+
+
+def test_a_training_run_encodes_each_prompt_once(monkeypatch):
+    """The trainer encodes its prompt once and the null prompt once (cached), not once per SDS step."""
+    g, calls = prior(), []
+    encode = g.encode_prompt
+    monkeypatch.setattr(g, "encode_prompt", lambda prompts: calls.append(tuple(prompts)) or encode(prompts))
+    train_detailizer(tiny(steps=3, stage1_fraction=1.0), g, progress=False)
+    assert calls == [(PROMPT,), ("",)]
+
+
+def test_device_auto_resolves_to_what_torch_sees():
+    cfg = tiny(device="auto")
+    assert cfg.torch_device == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    det, hist = train_detailizer(tiny(steps=1, stage1_fraction=1.0, device="auto"), prior(), progress=False)
+    assert next(det.parameters()).device.type == "cpu" and np.isfinite(hist[0]["loss"])  # returned on the CPU
