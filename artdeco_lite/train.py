@@ -27,7 +27,9 @@ import numpy as np
 import torch
 
 from .cameras import sample_camera_groups
-from .checkpointing import atomic_torch_save, check_resumable, load_checkpoint, restore_rng_state, training_state
+from . import distributed
+from .checkpointing import (atomic_torch_save, capture_rng_state, check_resumable, load_checkpoint,
+                            restore_rng_state, training_state)
 from .guidance import Guidance
 from .losses import mask_loss, sds_loss, total_loss
 from .networks import Detailizer, DetailizerConfig
@@ -172,6 +174,7 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
 
     cfg = config
     device = cfg.torch_device  # "auto": CUDA where there is one
+    ctx = distributed.setup(device)  # several processes (torchrun): rank / world size; else a one-process no-op
     out_dir = Path(cfg.out_dir) if cfg.out_dir is not None else None
     sched = CurriculumSchedules(cfg.steps, cfg.stage1_steps)
     simple = None
@@ -191,9 +194,10 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
     use_bf16 = use_bf16_for(cfg, device)
     layout = torch.channels_last_3d if use_bf16 and device.type == "cpu" else torch.contiguous_format
     model.to(memory_format=layout)  # oneDNN's fast bf16 kernels want channels_last_3d
+    distributed.broadcast_parameters(model, ctx)  # every rank starts from rank 0's weights
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
                             weight_decay=cfg.weight_decay)
-    gen = torch.Generator().manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(distributed.rank_seed(cfg.seed, ctx))  # each rank its own shapes/cameras
     step, history = 0, []
     if resume:
         if out_dir is None and resume is True:
@@ -205,15 +209,18 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         step, history = int(ck["step"]), list(ck["history"])
-        restore_rng_state(ck["rng"], gen)
+        restore_rng_state(distributed.rank_rng_state(ck, ctx, path), gen)
 
     def write_checkpoint(s):
         if out_dir is not None:
-            atomic_torch_save(training_state(dataclasses.asdict(cfg), model, opt, gen, s, history),
-                              out_dir / "checkpoint.pt")
+            ranks = distributed.gather_rng_states(capture_rng_state(gen), ctx)  # collective: every rank's RNG
+            if ctx.is_main:  # one writer
+                atomic_torch_save({**training_state(dataclasses.asdict(cfg), model, opt, gen, s, history), **ranks},
+                                  out_dir / "checkpoint.pt")
 
     last = min(cfg.steps, stop_at) if stop_at is not None else cfg.steps
-    bar = tqdm(range(step, last), initial=step, total=cfg.steps, disable=not progress, desc="SDS", leave=True)
+    bar = tqdm(range(step, last), initial=step, total=cfg.steps, disable=not progress or not ctx.is_main, desc="SDS",
+               leave=True)
     model.train()
     preview = None
     for s in bar:
@@ -231,13 +238,15 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
                                                    s, gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        distributed.average_gradients(model, ctx)  # several processes: mean gradient over the ranks
         opt.step()
+        distributed.average_scalars(info, ("loss", "sds", "reg", "grad_norm"), ctx)  # logged: the mean over ranks
         info.update(shape=idx, time_s=time.perf_counter() - t0)
         history.append(info)
         bar.set_postfix(stage=info["stage"], sds=f"{info['sds']:.3g}", reg=f"{info['reg']:.3g}",
                         lam=f"{info['lambda_reg']:.3g}", refresh=False)
         preview = (rgb, op, m_hat, f"step {s + 1}/{cfg.steps} stage {info['stage']}  {cfg.prompt!r}")
-        if out_dir is not None and cfg.preview_every and (s + 1) % cfg.preview_every == 0:
+        if out_dir is not None and ctx.is_main and cfg.preview_every and (s + 1) % cfg.preview_every == 0:
             save_preview(out_dir / f"preview_{s + 1:06d}.png", *preview)
         if cfg.checkpoint_every and (s + 1) % cfg.checkpoint_every == 0 and s + 1 < last:
             write_checkpoint(s + 1)
@@ -246,7 +255,7 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
     model.eval().to(memory_format=torch.contiguous_format)
     model.metadata.update(prompt=cfg.prompt, category=cfg.category_list[0], categories=list(cfg.category_list),
                           k=cfg.k, steps=last, seed=cfg.seed)
-    if out_dir is not None:
+    if out_dir is not None and ctx.is_main:
         if preview is not None:
             save_preview(out_dir / f"preview_{last:06d}.png", *preview)
         if last == cfg.steps:

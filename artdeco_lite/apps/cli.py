@@ -120,9 +120,17 @@ def cmd_train(args) -> int:
     kwargs.update(_config_overrides(args.set, TrainConfig))
     cfg = TrainConfig(**kwargs)  # ValueError on a bad category / step count / override value
     guidance = load_toy_prior(args.prior)  # FileNotFoundError (exit 2) if it is missing
+    from ..distributed import is_main_process, shutdown
+
     t0 = time.perf_counter()
-    det = train_detailizer(cfg, guidance).detailizer
+    try:  # under torchrun every rank trains (artdeco_lite.distributed); rank 0 writes
+        det = train_detailizer(cfg, guidance).detailizer
+    finally:
+        main_rank = is_main_process()
+        shutdown()
     wall = time.perf_counter() - t0
+    if not main_rank:
+        return 0
     out.parent.mkdir(parents=True, exist_ok=True)
     det.save(out, wall_time_s=round(wall, 1), config=dataclasses.asdict(cfg))  # + the trainer's metadata
     print(f"wrote {out} ({cfg.steps} steps in {wall:.0f} s); use it with --detailizer {out}, or copy it to "
