@@ -1,7 +1,7 @@
 # artdeco-lite: two commands for a fresh machine (Python 3.11 + pip + git).
 #   make demo   set up .venv (if missing) and run the main job  -> outputs/demo/
 #   make test   set up .venv (if missing) and run tests + notebooks (nbval)
-#   make lab    open JupyterLab on notebooks/
+#   make lab    open JupyterLab on notebooks/ with interactive (rotatable) pyvista views
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -14,13 +14,18 @@ export VTK_DEFAULT_OPENGL_WINDOW := vtkEGLRenderWindow
 export PYVISTA_OFF_SCREEN := true
 endif
 
+# pyvista's notebook backend, ONE setting (artdeco_lite.ui.viz.set_backend): `make lab` defaults to "html"
+# (vtk.js views you turn with the mouse; override with `make lab ARTDECO_PYVISTA_BACKEND=static|trame`);
+# tests, nbval and stored notebooks always use "static" (PNGs that GitHub and nbviewer show).
+STATIC := ARTDECO_PYVISTA_BACKEND=static
+
 .PHONY: setup demo test test-fast lab notebooks benchmarks clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet "$(TORCH_PIN)"
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e '.[dev,lab]'
 	touch $@
 
 setup: $(VENV)/.installed
@@ -30,17 +35,17 @@ demo: setup
 
 test: setup
 	@bash scripts/install_chromium.sh
-	$(PY) -m pytest tests --nbval-lax notebooks
+	$(STATIC) $(PY) -m pytest tests --nbval-lax notebooks
 
 test-fast: setup
-	$(PY) -m pytest tests
+	$(STATIC) $(PY) -m pytest tests
 
 lab: setup
-	$(VENV)/bin/jupyter lab notebooks/
+	ARTDECO_PYVISTA_BACKEND=$${ARTDECO_PYVISTA_BACKEND:-html} $(VENV)/bin/jupyter lab notebooks/
 
 # Re-execute every notebook and the answer keys in place (stores outputs for readers; student versions stay output-free).
 notebooks: setup
-	for nb in notebooks/*.ipynb notebooks/answers/*.ipynb; do $(VENV)/bin/jupyter nbconvert --to notebook --execute --inplace "$$nb" || exit 1; done
+	for nb in notebooks/*.ipynb notebooks/answers/*.ipynb; do $(STATIC) $(VENV)/bin/jupyter nbconvert --to notebook --execute --inplace "$$nb" || exit 1; done
 
 benchmarks: setup
 	for b in benchmarks/*.py; do $(PY) "$$b" || exit 1; done

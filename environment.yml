@@ -23,6 +23,8 @@ dependencies:
   - nbformat>=5.9
   - nbconvert>=7.0
   - pyyaml>=6.0
+  # lab (same names as [project.optional-dependencies].lab): interactive pyvista views in JupyterLab
   - pip:
       - playwright>=1.40
+      - trame-pyvista[jupyter]>=0.3
       - -e .

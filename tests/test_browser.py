@@ -8,11 +8,18 @@ all cells from the menu, type a new seed into the editor's "seed" box, and check
 timing label and the detailed image changed and that no error output appeared. A screenshot is saved to
 ``outputs/browser_test.png``. The server is always terminated.
 
+The server runs with the interactive pyvista backend of ``make lab`` (``ARTDECO_PYVISTA_BACKEND=html``; the
+notebook's first cell keeps the editor's own pictures static, its section 5 switches to the setting): the test
+waits for the field explorer's vtk.js canvas, drags the mouse across it and asserts that the view's pixels changed
+(it turned), then clicks the explorer's slice-axis button "x" and asserts that the new scene differs from the first
+one; the three pictures go to ``outputs/browser_explore_{before,dragged,control}.png``.
+
 Skipped (with the reason) only when /usr/bin/chromium is absent: ``bash scripts/install_chromium.sh``
 installs it when run as root.
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import re
@@ -34,6 +41,10 @@ CHROMIUM = Path("/usr/bin/chromium")
 SCREENSHOT = ROOT / "outputs" / "browser_test.png"
 LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
                "--disable-component-update", "--disable-sync"]
+SHOTS = {n: ROOT / "outputs" / f"browser_explore_{n}.png" for n in ("before", "dragged", "control")}
+BACKEND = "html"  # the interactive backend `make lab` uses; the notebook's own first cell keeps the editor static
+DRAG_TRIES = 3  # drags before the test gives up on the view turning
+MIN_CHANGED = 0.02  # a turned / re-sliced view changes at least this fraction of the 3D view's pixels
 RUN_ALL_TIMEOUT_S = 150  # all cells of notebook 08 (<= 90 s on a 2-core CPU) plus kernel start-up
 EDIT_TIMEOUT_S = 60  # one edit: one detailization + two views
 
@@ -80,7 +91,7 @@ def jupyterlab(tmp_path):
     port, token = _free_port(), secrets.token_hex(16)
     env = {**os.environ, "JUPYTER_RUNTIME_DIR": str(tmp_path / "runtime"), "JUPYTER_CONFIG_DIR": str(tmp_path / "cfg"),
            "JUPYTER_DATA_DIR": str(tmp_path / "data"), "VTK_DEFAULT_OPENGL_WINDOW": "vtkEGLRenderWindow",
-           "PYVISTA_OFF_SCREEN": "true", "ARTDECO_PYVISTA_BACKEND": "static"}
+           "PYVISTA_OFF_SCREEN": "true", "ARTDECO_PYVISTA_BACKEND": BACKEND}
     log = tmp_path / "jupyterlab.log"
     for plugin, values in _SETTINGS.items():  # user settings: no news toast, start the notebook's kernel unasked
         f = tmp_path / "settings" / f"{plugin}.jupyterlab-settings"
@@ -176,6 +187,8 @@ def _run_all_cells(page, tries: int = 6) -> None:
 def test_interactive_notebook_in_chromium(jupyterlab):
     playwright_sync = pytest.importorskip("playwright.sync_api", reason="python package playwright not installed")
     base, token, name, log = jupyterlab
+    if importlib.util.find_spec("trame_pyvista") is None and importlib.util.find_spec("trame") is None:
+        pytest.fail(f"the {BACKEND!r} pyvista backend needs the lab extra: pip install -e '.[lab]' (make setup does)")
     t0 = time.monotonic()
     SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
     with playwright_sync.sync_playwright() as p:
@@ -203,6 +216,7 @@ def test_interactive_notebook_in_chromium(jupyterlab):
                                        timeout=EDIT_TIMEOUT_S * 1000, polling=250)
                 page.wait_for_timeout(500)  # let the images arrive after the label
                 after = page.evaluate(_EDITOR_STATE)
+                changed = _turn_and_reslice(page)
                 errors = page.evaluate(_ERRORS)
                 body = page.inner_text("body")
             finally:
@@ -216,5 +230,75 @@ def test_interactive_notebook_in_chromium(jupyterlab):
     assert n_after == n_before + 1, f"one edit should give one detailization: {before['label']} -> {after['label']}"
     assert before["images"] and after["images"], "the editor's images were not found in the page"
     assert after["images"] != before["images"], "the editor's images did not change after the edit"
+    print(f"3D view ({BACKEND}): pixels changed by the drag {changed['drag']:.1%} ({changed['drags']} drag(s)), "
+          f"by the slice-axis control {changed['control']:.1%} (vs the dragged view {changed['control_vs_drag']:.1%}); "
+          f"screenshots {', '.join(str(p) for p in SHOTS.values())}")
+    assert changed["drag"] > MIN_CHANGED, f"dragging across the 3D view did not turn it: {changed}"
+    assert changed["control"] > MIN_CHANGED, f"the slice-axis control did not change the 3D view: {changed}"
     assert not errors, f"error output in the notebook: {errors}"
     assert "Error displaying widget" not in body and "ValueError" not in body, "a widget or editor error is shown"
+
+
+# ----------------------------------------------------------------------------- the 3D field view
+def _png(data: bytes):
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"), dtype=np.int16)
+
+
+def changed_fraction(a, b, tol: int = 24) -> float:
+    """Fraction of pixels whose colour moved by more than ``tol`` (sum over RGB) between two same-size images."""
+    import numpy as np
+
+    if a.shape != b.shape:
+        return 1.0
+    return float((np.abs(a - b).sum(-1) > tol).mean())
+
+
+def _rendered_view(page, n_view: int, timeout_s: float = 60.0):
+    """Wait for explorer view number ``n_view`` (its info label), its vtk.js canvas and a drawn, settled picture;
+    -> (iframe locator, PNG bytes)."""
+    explorer = page.locator(".artdeco-explorer").first
+    explorer.scroll_into_view_if_needed()
+    page.wait_for_function("n => [...document.querySelectorAll('.artdeco-explorer')].slice(0, 1)"
+                           ".some(e => e.textContent.includes(`view #${n} `))", arg=n_view,
+                           timeout=timeout_s * 1000, polling=250)
+    frame = explorer.locator("iframe").first
+    explorer.frame_locator("iframe").first.locator("canvas").first.wait_for(state="visible", timeout=timeout_s * 1000)
+    t_end, last = time.monotonic() + timeout_s, None
+    while time.monotonic() < t_end:  # drawn (not one flat colour) and the same twice in a row
+        shot = frame.screenshot()
+        img = _png(shot)
+        if img.std() > 8 and last is not None and changed_fraction(img, last) == 0.0:
+            return frame, shot
+        last = img
+        page.wait_for_timeout(400)
+    raise AssertionError(f"the 3D view #{n_view} was not drawn within {timeout_s:.0f} s")
+
+
+def _turn_and_reslice(page) -> dict:
+    """Drag across the first explorer's 3D view, then click its slice-axis button "x"; save the three pictures."""
+    frame, before = _rendered_view(page, 1)
+    box = frame.bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    for tries in range(1, DRAG_TRIES + 1):  # vtk.js may bind its mouse handlers a moment after the first draw
+        page.mouse.move(cx - box["width"] * 0.3, cy)
+        page.mouse.down()
+        page.mouse.move(cx + box["width"] * 0.3, cy + box["height"] * 0.1, steps=25)
+        page.mouse.up()
+        page.wait_for_timeout(600)
+        dragged = frame.screenshot()
+        if changed_fraction(_png(before), _png(dragged)) > MIN_CHANGED:
+            break
+        page.wait_for_timeout(1000)
+    page.locator(".artdeco-explorer").first.locator("button.widget-toggle-button",
+                                                    has_text=re.compile(r"^x$")).first.click()
+    _, control = _rendered_view(page, 2)
+    for name, data in (("before", before), ("dragged", dragged), ("control", control)):
+        SHOTS[name].write_bytes(data)
+    b, d, c = _png(before), _png(dragged), _png(control)
+    return {"drag": changed_fraction(b, d), "control": changed_fraction(b, c), "control_vs_drag": changed_fraction(d, c),
+            "drags": tries}

@@ -17,8 +17,8 @@ def _name(req: str) -> str:
 def _pyproject_names():
     meta = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     runtime = {_name(r) for r in meta["dependencies"]}
-    dev = {_name(r) for r in meta["optional-dependencies"]["dev"]}
-    return runtime, dev
+    extras = {_name(r) for group in meta["optional-dependencies"].values() for r in group}  # dev, lab
+    return runtime, extras
 
 
 def _environment_names():
@@ -54,3 +54,18 @@ def test_torch_requirement_is_a_range_that_the_cpu_wheel_satisfies():
     torch_req = [r for r in meta["dependencies"] if _name(r) == "torch"]
     assert torch_req == ["torch>=2.2"], torch_req
     assert "torch==2.13.0" in (ROOT / "Makefile").read_text()
+
+
+def test_make_installs_the_lab_extra_and_sets_the_backend_explicitly():
+    """`make setup` installs the lab extra (the browser test needs it too); `make lab` defaults to the interactive
+    html backend, while tests, nbval and stored notebooks run with the static one (PNG outputs)."""
+    meta = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert "lab" in meta["optional-dependencies"]
+    make = (ROOT / "Makefile").read_text()
+    assert "-e '.[dev,lab]'" in make
+    lab = make.split("\nlab:", 1)[1].split("\n\n", 1)[0]
+    assert "ARTDECO_PYVISTA_BACKEND:-html" in lab
+    for target in ("test", "test-fast", "notebooks"):
+        recipe = make.split(f"\n{target}:", 1)[1].split("\n\n", 1)[0]
+        assert "$(STATIC)" in recipe, f"make {target} must run with the static backend"
+    assert "STATIC := ARTDECO_PYVISTA_BACKEND=static" in make

@@ -59,7 +59,7 @@ def set_backend(backend: str | None = None) -> str:
         raise ValueError(f"backend must be one of {JUPYTER_BACKENDS}; got {backend!r}")
     if backend in _NEEDS_TRAME and importlib.util.find_spec("trame") is None:
         raise ImportError(f"pyvista backend {backend!r} needs the optional trame packages "
-                          f"(pip install 'pyvista[jupyter]'); use 'static' (PNG) instead")
+                          f"(pip install -e '.[lab]', which `make setup` does); use 'static' (PNG) instead")
     pv.set_jupyter_backend(backend)
     return backend
 

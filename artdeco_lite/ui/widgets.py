@@ -177,6 +177,7 @@ class VoxelEditor:
         self.out_dir = Path(out_dir) if out_dir is not None else OUTPUT_DIR
         self.view_size = tuple(view_size)
         self.n_detailizations, self.timings, self.history = 0, [], []
+        self.explorers = []  # rotatable 3D views that follow every detailization (explore())
         self.voxels = self.density = self.albedo = None
         self.last_export: Path | None = None
         choices = detailizer_choices()
@@ -269,6 +270,16 @@ class VoxelEditor:
             return
         self.set_voxels(self.history.pop(), record=False)
 
+    def explore(self, **kwargs):
+        """A rotatable 3D view of the detailed result (:class:`artdeco_lite.ui.explore.FieldExplorer`, its backend
+        the current pyvista one) that follows every later edit; ``kwargs`` go to FieldExplorer."""
+        from .explore import FieldExplorer
+
+        kwargs.setdefault("level", self.threshold_box.value if self.density.max() > self.threshold_box.value else None)
+        ex = FieldExplorer(self.density, self.albedo, coarse=self.voxels, **kwargs)
+        self.explorers.append(ex)
+        return ex
+
     def export(self, path=None) -> Path:
         """Write the current detailed mesh as GLB (default ``out_dir/editor_<category>_k<k>_<n>.glb``)."""
         from ..export import export_mesh
@@ -338,6 +349,8 @@ class VoxelEditor:
         t0 = time.perf_counter()
         self._draw_coarse()
         self._draw_detail()
+        for ex in self.explorers:
+            ex.set_fields(self.density, self.albedo, self.voxels)
         self.time_label.value = (f"detailization #{self.n_detailizations}: k={self.k} -> K={self.density.shape[0]} "
                                  f"in {dt:.2f} s ({path or 'default path'}); views {time.perf_counter() - t0:.2f} s; "
                                  f"{int(self.voxels.sum())} coarse voxels")
