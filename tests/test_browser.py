@@ -300,5 +300,5 @@ def _turn_and_reslice(page) -> dict:
     for name, data in (("before", before), ("dragged", dragged), ("control", control)):
         SHOTS[name].write_bytes(data)
     b, d, c = _png(before), _png(dragged), _png(control)
-    return {"drag": changed_fraction(b, d), "control": changed_fraction(b, c), "control_vs_drag": changed_fraction(d, c),
-            "drags": tries}
+    return {"drag": changed_fraction(b, d), "control": changed_fraction(b, c),
+            "control_vs_drag": changed_fraction(d, c), "drags": tries}
