@@ -11,22 +11,43 @@ in the [-1, 1]^3 frame (see :mod:`artdeco_lite.voxels`). A fine voxel is occupie
 **strictly greater** than the threshold (density exactly 30 is empty), as in ``density > threshold``
 of threestudio's isosurface code.
 
+Detail figures (a departure: not in the paper, whose CLIP score and Render-FID with real networks are
+assumed to see texture; the toy judge alone was fooled by palette, issue 11). Computed from rendered views
+and from the density, they tell a style's detail from its mean colour painted on the coarse shape:
+
+* :func:`texture_energy` -- mean square of ``Y - G_sigma * Y`` (luminance minus its Gaussian blur, sigma 2 px at
+  32 px: the band of 3-13 px periods where the toy styles' features live) over the *eroded* silhouette;
+* :func:`band_energies` / :func:`texture_period` -- a difference-of-Gaussians spectrum of the luminance and its
+  energy-weighted dominant period in pixels (many thin stripes ~4 px; two broad bands ~15 px);
+* :func:`carved_fraction` -- ``1 - |(v_d > 30) & up(v)| / |up(v)|``: how much of the nearest-upsampled coarse
+  shape the detail removed (grooves, rounded edges, pits);
+* :func:`surface_detail` -- exposed voxel faces per occupied voxel of ``v_d > 30``, relative to the same for
+  ``up(v)``, minus 1: 0 for the coarse shape itself, > 0 for grooves / bumps.
+
 Rendering metrics: the paper uses CLIP score and Render-FID with real CLIP / Stable Diffusion; this
 project replaces them by the toy judge's analogues (:mod:`artdeco_lite.toy.judge`), exposed as
 :func:`artdeco_lite.toy.evaluation.style_score` and ``render_fid`` (the method's modules never import the toy world).
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
+import torch
+import torch.nn.functional as F
 
-from .voxels import downsample_max, validate_voxels
+from .voxels import downsample_max, upsample_nearest, validate_voxels
 
 __all__ = ["OCCUPANCY_THRESHOLD", "StructureScores", "binarize", "voxelize_density", "strict_iou", "loose_iou",
-           "structure_scores"]
+           "structure_scores", "TEXTURE_SIZE", "TEXTURE_SIGMA", "BAND_SIGMAS", "texture_energy", "band_energies",
+           "band_periods", "texture_period", "carved_fraction", "surface_detail", "gaussian_blur"]
 
 OCCUPANCY_THRESHOLD = 30.0  # supplementary, Strict-IoU: "voxelize the density field using a threshold value of 30"
+TEXTURE_SIZE = 32  # image side the texture figures are measured at (the toy prior's resolution)
+TEXTURE_SIGMA = 2.0  # Gaussian of the texture high-pass, px at TEXTURE_SIZE (passes 89% of a 6 px period, 27% of 16 px)
+BAND_SIGMAS = (0.5, 1.0, 2.0, 4.0, 8.0)  # DoG band edges, px at TEXTURE_SIZE (band peaks at 3.3, 6.5, 13, 26 px)
+_SILHOUETTE_OPACITY = 0.5  # a pixel is inside the silhouette if its rendered opacity exceeds this
 
 
 class StructureScores(NamedTuple):
@@ -90,3 +111,140 @@ def strict_iou(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> float
 def loose_iou(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> float:
     """Loose-IoU = |v & v'| / |v|: the share of coarse voxels that the detailed shape fills (see structure_scores)."""
     return structure_scores(density, coarse, threshold).loose_iou
+
+
+# --------------------------------------------------------------------------- texture (rendered views)
+def _views(images, opacity, size: int, background) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Validate and area-resize views -> luminance (N, 1, S, S) of the *un-composited* colour
+    ``(rgb - (1 - opacity) background) / opacity`` (so partly covered edge pixels and semi-transparent
+    surfaces do not mix the background in), silhouette (N, 1, S, S) float 0/1, and the silhouette eroded by one
+    pixel (bool), where the figures are read (so its edge is not counted as texture)."""
+    x = torch.as_tensor(np.asarray(images) if not isinstance(images, torch.Tensor) else images).detach().float().cpu()
+    a = torch.as_tensor(np.asarray(opacity) if not isinstance(opacity, torch.Tensor) else opacity).detach().float().cpu()
+    if a.ndim == 3:
+        a = a[:, None]
+    if x.ndim != 4 or x.shape[1] != 3 or a.shape != (x.shape[0], 1) + x.shape[2:] or x.shape[0] == 0:
+        raise ValueError(f"need images (N, 3, H, W) in [0, 1] and opacity (N, 1, H, W) or (N, H, W), N >= 1; "
+                         f"got {tuple(x.shape)} and {tuple(a.shape)}")
+    if not (torch.isfinite(x).all() and torch.isfinite(a).all()):
+        raise ValueError("images or opacity contain NaN or inf")
+    if int(size) != size or size < 8:
+        raise ValueError(f"size must be an integer >= 8; got {size!r}")
+    if x.shape[-2:] != (size, size):
+        x, a = (F.interpolate(t, size=(int(size),) * 2, mode="area") for t in (x, a))
+    inside = (a > _SILHOUETTE_OPACITY).float()
+    bg = torch.as_tensor(background, dtype=torch.float32).reshape(-1)
+    if bg.numel() not in (1, 3):
+        raise ValueError(f"background must be a grey level or an RGB colour; got {background!r}")
+    x = ((x - (1 - a) * bg.view(1, -1, 1, 1)) / a.clamp(min=_SILHOUETTE_OPACITY)).clamp(0, 1) * inside
+    lum = (x * torch.tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)).sum(1, keepdim=True)  # Rec. 601 luma
+    core = -F.max_pool2d(-inside, 3, stride=1, padding=1) > 0.5  # 3x3 erosion
+    return lum, inside, core
+
+
+def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Separable Gaussian blur with zero padding, radius ceil(3 sigma). (N, 1, H, W) -> (N, 1, H, W)."""
+    r = max(1, math.ceil(3 * sigma))
+    g = torch.exp(-torch.arange(-r, r + 1, dtype=torch.float32) ** 2 / (2 * sigma**2))
+    g = g / g.sum()
+    x = F.conv2d(x, g.view(1, 1, 1, -1), padding=(0, r))
+    return F.conv2d(x, g.view(1, 1, -1, 1), padding=(r, 0))
+
+
+def _masked_blur(y: torch.Tensor, m: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Normalised convolution ``G * (y m) / G * m``: a blur of y that never mixes in the background."""
+    return gaussian_blur(y * m, sigma) / gaussian_blur(m, sigma).clamp(min=1e-6)
+
+
+def texture_energy(images, opacity, size: int = TEXTURE_SIZE, sigma: float = TEXTURE_SIGMA,
+                   background=1.0) -> float:
+    """Texture energy of rendered views: mean over the eroded silhouette of ``(Y - G_sigma * Y)^2``.
+
+    images : (N, 3, H, W) in [0, 1] (torch or numpy), e.g. the 4 canonical views of one shape;
+    opacity : (N, 1, H, W) or (N, H, W), the renderer's opacity (silhouette = opacity > 0.5);
+    background : what the views were composited on (default white, as :func:`artdeco_lite.render.render`).
+    Views are area-resized to ``size`` (32: where the toy styles' features are 3-6 px periods); ``sigma`` is
+    in px at that size. The blur is a normalised convolution inside the silhouette. Returns a float >= 0
+    (luminance^2 units; 0 for a flat colour and for an empty silhouette: no surface, no texture).
+    """
+    lum, inside, core = _views(images, opacity, size, background)
+    if not core.any():
+        return 0.0
+    hp = lum - _masked_blur(lum, inside, sigma)
+    return float((hp[core] ** 2).mean())
+
+
+def band_periods(sigmas=BAND_SIGMAS) -> np.ndarray:
+    """Peak period (px) of each DoG band ``G_a - G_b`` for consecutive sigmas: the period where its response
+    ``exp(-2 pi^2 a^2 f^2) - exp(-2 pi^2 b^2 f^2)`` peaks, ``1 / f = pi sqrt(2 (b^2 - a^2) / ln(b^2 / a^2))``. (B,)"""
+    a, b = np.asarray(sigmas[:-1], float), np.asarray(sigmas[1:], float)
+    if len(sigmas) < 2 or not (a > 0).all() or not (b > a).all():
+        raise ValueError(f"sigmas must be >= 2 increasing positive values; got {sigmas}")
+    return np.pi * np.sqrt(2 * (b**2 - a**2) / np.log(b**2 / a**2))
+
+
+def band_energies(images, opacity, size: int = TEXTURE_SIZE, sigmas=BAND_SIGMAS, background=1.0) -> np.ndarray:
+    """Band-energy spectrum of the luminance: for consecutive ``sigmas`` (a, b), the mean square over the eroded
+    silhouette of ``G_a * Y - G_b * Y`` (normalised convolutions). Same inputs as :func:`texture_energy`.
+    Returns (len(sigmas) - 1,) float64, fine to coarse (peak periods: :func:`band_periods`); zeros if empty."""
+    band_periods(sigmas)  # validates
+    lum, inside, core = _views(images, opacity, size, background)
+    if not core.any():
+        return np.zeros(len(sigmas) - 1)
+    blurred = [_masked_blur(lum, inside, s) for s in sigmas]
+    return np.array([float(((lo - hi)[core] ** 2).mean()) for lo, hi in zip(blurred[:-1], blurred[1:])])
+
+
+def texture_period(images, opacity, size: int = TEXTURE_SIZE, sigmas=BAND_SIGMAS, background=1.0) -> float:
+    """Dominant texture scale (px at ``size``): the band-energy-weighted geometric mean of the band periods.
+
+    Tells "many thin stripes" (~4 px for the toy styles at 32 px) from "two broad bands" (~15 px). nan when the
+    views carry no band energy (an empty silhouette or an exactly flat colour): there is no scale to read.
+    """
+    e = band_energies(images, opacity, size, sigmas, background)
+    if e.sum() <= 1e-12:
+        return math.nan
+    return float(np.exp((e * np.log(band_periods(sigmas))).sum() / e.sum()))
+
+
+# --------------------------------------------------------------------------- geometric detail (density)
+def _occupancy_and_coarse(density, coarse, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """``density > threshold`` (K, K, K) and the nearest-upsampled coarse shape up(v) (K, K, K), both bool."""
+    v = validate_voxels(coarse, name="coarse")  # non-empty
+    occ = binarize(density, threshold)
+    K, k = occ.shape[0], v.shape[0]
+    if K % k:
+        raise ValueError(f"density resolution K={K} is not a multiple of the coarse resolution k={k}")
+    return occ, upsample_nearest(v, K // k)
+
+
+def carved_fraction(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> float:
+    """Share of the nearest-upsampled coarse shape that the detailed shape leaves empty:
+    ``1 - |(density > threshold) & up(v)| / |up(v)|``, in [0, 1].
+
+    density : (K, K, K) float; coarse : (k, k, k) bool, not empty, K a multiple of k. 0 for ``up(v)`` itself,
+    1 for an empty output; the toy styles that carve remove 5-20 %. Material outside up(v) is not counted
+    (Strict-IoU sees it).
+    """
+    occ, up = _occupancy_and_coarse(density, coarse, threshold)
+    return 1.0 - np.count_nonzero(occ & up) / np.count_nonzero(up)
+
+
+def _faces_per_voxel(occ: np.ndarray) -> float:
+    """Exposed voxel faces (between an occupied voxel and an empty one or the grid's border) per occupied voxel."""
+    p = np.pad(occ, 1)
+    faces = sum(np.count_nonzero(np.diff(p, axis=ax)) for ax in range(3))
+    return faces / np.count_nonzero(occ)
+
+
+def surface_detail(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> float:
+    """Surface detail: exposed faces per occupied voxel of ``density > threshold``, relative to the same for up(v),
+    minus 1. (K, K, K) density and (k, k, k) coarse as in :func:`carved_fraction`.
+
+    0 for up(v) itself (and any output with its surface-to-volume ratio); > 0 when grooves, pits or bumps add
+    surface (the toy truth: ~0.1-0.4); < 0 for a smoother, fuller shape. nan for an empty output (no surface).
+    """
+    occ, up = _occupancy_and_coarse(density, coarse, threshold)
+    if not occ.any():
+        return math.nan
+    return _faces_per_voxel(occ) / _faces_per_voxel(up) - 1.0

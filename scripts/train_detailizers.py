@@ -64,7 +64,7 @@ def evaluate(path: Path, n_shapes: int = EVAL_SHAPES) -> dict:
     import numpy as np
 
     from artdeco_lite.api import load_detailizer
-    from artdeco_lite.toy.evaluation import evaluate_detailizer, judge_missing, summarize, test_shapes
+    from artdeco_lite.toy.evaluation import DETAIL_KEYS, evaluate_detailizer, judge_missing, summarize, test_shapes
 
     det = load_detailizer(path)
     meta = det.metadata
@@ -74,14 +74,16 @@ def evaluate(path: Path, n_shapes: int = EVAL_SHAPES) -> dict:
     t0 = time.perf_counter()
     rows = evaluate_detailizer(det, shapes, meta["prompt"])
     mean = summarize(path.stem, meta["prompt"], rows)
+    keys = ("strict_iou", "loose_iou", "style", *DETAIL_KEYS)
     return {"n_shapes": len(rows), "split": "test", "categories": cats,
-            **{k: round(mean[k], 4) for k in ("strict_iou", "loose_iou", "style", "ms")},
+            **{k: round(mean[k], 4) for k in keys + ("ms",)},
             "style_note": judge_missing() or "toy judge: 100 * p(prompt's style | view), chance 12.5",
+            "detail_note": "texture / scale / carved / detail: output / toy-world truth (seed 0) for the same shape",
             "ms_note": "one detailization k^3 -> (4k)^3, 1 torch thread, mean over the shapes",
             "eval_wall_s": round(time.perf_counter() - t0, 1),
             "per_shape": [{k: (round(float(r[k]), 4) if k != "label" else r[k])
-                           for k in ("label", "strict_iou", "loose_iou", "style", "ms")} for r in rows],
-            "std": {k: round(float(np.std([r[k] for r in rows])), 4) for k in ("strict_iou", "loose_iou", "style")}}
+                           for k in ("label",) + keys + ("ms",)} for r in rows],
+            "std": {k: round(float(np.nanstd([r[k] for r in rows])), 4) for k in keys}}
 
 
 HISTORY_KEYS = ("stage", "sds", "reg", "lambda_reg", "t_min", "t_max", "time_s")

@@ -102,6 +102,15 @@ def test_module_entry_point_reports_errors_the_same_way(work):
     assert list((work / "out").iterdir()) == []
 
 
+def _summary_cells(out: str, name: str) -> dict:
+    """The summary table's row starting with ``name``, as {header: cell} for the cells after the prompt."""
+    lines = out.splitlines()
+    names = next(line for line in lines if line.startswith("detailizer")).split()
+    assert names[:5] == ["detailizer", "prompt", "shapes", "Strict-IoU", "Loose-IoU"]
+    row = next(line for line in lines if line.startswith(name)).split()
+    return dict(zip(names[2:], row[-(len(names) - 2):]))  # the prompt has spaces: read from the right
+
+
 def test_list_info_and_evaluate(work, capsys, monkeypatch):
     from artdeco_lite import api
 
@@ -112,14 +121,10 @@ def test_list_info_and_evaluate(work, capsys, monkeypatch):
     assert rc == 0 and '"prompt": "a wooden chair"' in out
     rc, out, err = _run(capsys, ["evaluate", "--detailizer", "solid", "--n-shapes", "1", "--no-style"])
     assert rc == 0, err
-    lines = out.splitlines()
-    i = next(j for j, line in enumerate(lines) if line.startswith("detailizer"))
-    header, rule, row = lines[i:i + 3]
-    assert header.split()[:5] == ["detailizer", "prompt", "shapes", "Strict-IoU", "Loose-IoU"]
-    cells = row.split()
-    assert cells[0] == "solid" and cells[-2] == "n/a"  # style skipped
+    cells = _summary_cells(out, "solid")
+    assert cells["style"] == cells["texture"] == cells["carved"] == "n/a"  # skipped
     # The filled structure mask covers every coarse voxel: Loose-IoU is exactly 1.
-    assert float(cells[-3]) == 1.0 and 0.0 < float(cells[-4]) < 1.0
+    assert float(cells["Loose-IoU"]) == 1.0 and 0.0 < float(cells["Strict-IoU"]) < 1.0
 
 
 def test_demo_quick_falls_back_to_an_untrained_detailizer(work, capsys, monkeypatch):
@@ -131,8 +136,8 @@ def test_demo_quick_falls_back_to_an_untrained_detailizer(work, capsys, monkeypa
     rc, out, err = _run(capsys, ["demo", "--quick", "--out", work / "demo"])
     assert rc == 0, err
     assert "UNTRAINED" in out and "Strict-IoU" in out and "live run skipped" in out
-    row = next(line for line in out.splitlines() if line.startswith("untrained"))
-    assert float(row.split()[-3]) == 1.0  # Loose-IoU: the filled structure mask covers every coarse voxel
+    cells = _summary_cells(out, "untrained")
+    assert float(cells["Loose-IoU"]) == 1.0  # the filled structure mask covers every coarse voxel
     assert (work / "demo" / "sheet.png").stat().st_size > 0
     meshes = list((work / "demo" / "meshes").glob("*.glb"))
     assert len(meshes) == 1

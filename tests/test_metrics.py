@@ -99,3 +99,136 @@ def test_style_score_wrapper_delegates_to_judge():
     assert render_fid(imgs, other, judge=net) == judge.render_fid(imgs, other, judge=net)
     with pytest.raises(ValueError, match="unknown word"):
         style_score(imgs, "a qwzxv chair", judge=net)
+
+
+# ------------------------------------------------------------------ detail figures (issue 11): synthetic cases
+from artdeco_lite.metrics import (band_energies, band_periods, carved_fraction, surface_detail,  # noqa: E402
+                                  texture_energy, texture_period)
+
+
+def _square_views(pattern=None, size=32, n=2):
+    """n views of a 20x20 px square on white; inside: grey 0.5, or 0.5 + 0.3 * pattern (H, W)."""
+    op = torch.zeros(n, 1, size, size)
+    op[..., 6:26, 6:26] = 1.0
+    lum = torch.full((size, size), 0.5) if pattern is None else 0.5 + 0.3 * pattern
+    img = (op * lum + (1 - op)).repeat(1, 3, 1, 1)
+    return img, op
+
+
+def _stripes(period, size=32):
+    y = torch.arange(size, dtype=torch.float32)[:, None].expand(size, size)
+    return torch.sin(2 * np.pi * y / period)
+
+
+def test_texture_energy_zero_for_flat_colour_high_for_stripes_and_ignores_the_silhouette_edge():
+    flat = texture_energy(*_square_views())
+    assert flat == pytest.approx(0.0, abs=1e-10)  # the square's edge on white is not texture (eroded, normalised blur)
+    fine = texture_energy(*_square_views(_stripes(4)))
+    assert fine == pytest.approx(0.09 * 0.5, rel=0.1)  # 0.3^2 / 2: a 4 px sine passes the sigma-2 high-pass ~fully
+    assert texture_energy(*_square_views(_stripes(16))) < 0.4 * fine  # broad bands are mostly below the band
+    img, op = _square_views(_stripes(4))
+    big = torch.nn.functional.interpolate(img, scale_factor=2, mode="nearest")  # 64 px views are area-resized
+    assert texture_energy(big, torch.nn.functional.interpolate(op, scale_factor=2)) == pytest.approx(fine, rel=1e-5)
+
+
+def test_texture_period_tells_thin_stripes_from_broad_bands():
+    assert band_periods((1.0, 2.0)) == pytest.approx([6.5], abs=0.05)  # DoG peak, 6.5 sigma for a ratio of 2
+    thin, broad = texture_period(*_square_views(_stripes(4))), texture_period(*_square_views(_stripes(14)))
+    assert 3.0 < thin < 6.0 and broad > 2.0 * thin, (thin, broad)
+    e = band_energies(*_square_views(_stripes(4)))
+    assert e.shape == (4,) and e.argmax() == 0
+    assert np.isnan(texture_period(*_square_views()))  # flat colour: no scale to read
+
+
+def test_texture_figures_empty_silhouette_and_bad_input():
+    img, op = _square_views(_stripes(4))
+    assert texture_energy(img, 0 * op) == 0.0 and np.isnan(texture_period(img, 0 * op))
+    assert texture_energy(img.numpy(), op[:, 0].numpy()) == texture_energy(img, op)  # numpy, (N, H, W) opacity
+    with pytest.raises(ValueError, match="opacity"):
+        texture_energy(img, op[:1])
+    with pytest.raises(ValueError, match="NaN"):
+        texture_energy(img * np.nan, op)
+
+
+def test_carved_fraction_and_surface_detail_hand_counted():
+    v = np.zeros((4, 4, 4), bool)
+    v[1:3, 1:3, 1:3] = True  # a 2^3 block -> 8^3 fine voxels at factor 4
+    full = v.repeat(4, 0).repeat(4, 1).repeat(4, 2) * 50.0
+    assert carved_fraction(full, v) == 0.0 and surface_detail(full, v) == 0.0
+    grooved = full.copy()
+    grooved[:, :, 8] = 0.0  # a 1-voxel cut through the block (fine z 4..11): 64 of 512 voxels
+    assert carved_fraction(grooved, v) == pytest.approx(64 / 512)
+    # block 8^3: 384 faces / 512 voxels; cut into slabs 8x8x4 (2*64 + 4*32 = 256 faces) and 8x8x3 (128 + 96 = 224)
+    assert surface_detail(grooved, v) == pytest.approx(((256 + 224) / 448) / (384 / 512) - 1)
+    outside = full.copy()
+    outside[0, 0, 0] = 50.0  # material outside up(v) is not carving
+    assert carved_fraction(outside, v) == 0.0
+    empty = np.zeros_like(full)
+    assert carved_fraction(empty, v) == 1.0 and np.isnan(surface_detail(empty, v))
+    with pytest.raises(ValueError, match="empty"):
+        carved_fraction(full, np.zeros_like(v))
+    with pytest.raises(ValueError, match="multiple"):
+        surface_detail(np.zeros((10, 10, 10)), v)
+
+
+# ------------------------------------------------------------------ detail relative to the toy world's truth
+def _toy():
+    from artdeco_lite.toy import evaluation, styles
+    from artdeco_lite.toy.datasets import load_coarse_dataset
+
+    return evaluation, styles, load_coarse_dataset("chair", 16, "test")[5]
+
+
+def _blur_albedo(albedo, sigma=2.0):
+    """Gaussian blur (sigma in fine voxels, replicate padding) of a (K, K, K, 3) albedo: a blurry detailizer."""
+    r = int(3 * sigma)
+    g = torch.exp(-torch.arange(-r, r + 1.0) ** 2 / (2 * sigma**2))
+    t = torch.from_numpy(albedo).permute(3, 0, 1, 2)[:, None]
+    for ax in range(3):
+        pad = [0] * 6
+        pad[2 * (2 - ax)] = pad[2 * (2 - ax) + 1] = r
+        t = F.conv3d(F.pad(t, pad, mode="replicate"), (g / g.sum()).view([1, 1] + [-1 if i == ax else 1 for i in range(3)]))
+    return t[:, 0].permute(1, 2, 3, 0).numpy()
+
+
+def _relative(evaluation, density, albedo, v, truth):
+    views, op = evaluation.render_views(density, albedo, with_opacity=True)
+    return evaluation.relative_detail(evaluation.detail_figures(density, v, views, op), truth)
+
+
+@pytest.mark.parametrize("style", ["brick", "striped", "wooden", "checkered"])
+def test_detail_figures_separate_truth_from_flat_blurred_and_coarse(style):
+    evaluation, styles, v = _toy()
+    truth = evaluation.truth_figures(style, v)  # seed 0
+    other = _relative(evaluation, *styles.apply_style(style, v, seed=1), v, truth)  # truth at another phase
+    # one truth draw is the reference: its phase moves the figures of one shape by up to ~2x (wooden grain)
+    assert 0.6 < other["texture"] < 2.5 and 0.6 < other["scale"] < 1.5, other
+    d, a = styles.apply_style(style, v, seed=0)
+    up = np.repeat(np.repeat(np.repeat(v, 4, 0), 4, 1), 4, 2) * styles.DENSITY
+    flat = _relative(evaluation, up, np.broadcast_to(a[d > 0].mean(0), a.shape).copy(), v, truth)  # mean colour
+    assert flat["texture"] < 0.15, flat
+    blurred = _relative(evaluation, d, _blur_albedo(a), v, truth)
+    assert blurred["texture"] < 0.25, blurred
+    if style in styles.GEOMETRY_STYLES:
+        assert 0.6 < other["carved"] < 1.6 and 0.6 < other["detail"] < 1.6, other
+        assert flat["carved"] == 0.0 and flat["detail"] == 0.0  # the full upsampled coarse shape: no carving
+    else:
+        assert np.isnan(other["carved"]) and np.isnan(flat["detail"])  # truth has no geometry to compare with
+
+
+def test_detail_figures_of_an_empty_output_and_evaluate_detailizer_columns():
+    evaluation, styles, v = _toy()
+    truth = evaluation.truth_figures("brick", v)
+    empty = _relative(evaluation, np.zeros((64, 64, 64), np.float32), np.zeros((64, 64, 64, 3), np.float32), v, truth)
+    assert empty["texture"] == 0.0 and empty["carved"] == pytest.approx(1 / truth["carved_fraction"])
+    assert np.isnan(empty["scale"]) and np.isnan(empty["detail"])
+
+    class Truth:  # a "detailizer" that returns the toy world's truth at another phase
+        def detailize(self, coarse):
+            return styles.apply_style("brick", coarse, seed=2)
+
+    rows = evaluation.evaluate_detailizer(Truth(), [("chair", v)], "a brick chair", style=False)
+    assert 0.6 < rows[0]["texture"] < 2.5 and 0.6 < rows[0]["carved"] < 1.6
+    summary = evaluation.summarize("truth", "a brick chair", rows)
+    assert set(evaluation.DETAIL_KEYS) <= set(summary) and summary["texture"] == rows[0]["texture"]
+    assert "texture" in evaluation.format_table([summary], evaluation.SUMMARY_COLUMNS)

@@ -169,7 +169,8 @@ def cmd_evaluate(args) -> int:
         meta = det.metadata
         category, prompt = meta.get("category", "chair"), meta.get("prompt", "")
         shapes = test_shapes(category, args.n_shapes, int(meta.get("k", 16)))
-        rows = evaluate_detailizer(det, shapes, prompt, progress=str(name), style=not args.no_style)
+        rows = evaluate_detailizer(det, shapes, prompt, progress=str(name), style=not args.no_style,
+                                   detail=not args.no_style)
         summary.append(summarize(str(name), prompt, rows))
     print(format_table(summary, SUMMARY_COLUMNS))
     print(TABLE_LEGEND)
@@ -248,7 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("evaluate", help="Strict/Loose-IoU, style score and speed on the test split")
     s.add_argument("--detailizer", default="all", help="shipped name, path, or `all` (default)")
     s.add_argument("--n-shapes", type=int, default=10, help="test shapes per detailizer (default 10, the paper's)")
-    s.add_argument("--no-style", action="store_true", help="skip rendering + the toy judge (IoU and speed only)")
+    s.add_argument("--no-style", action="store_true",
+                   help="skip rendering, the toy judge and the detail figures (IoU and speed only)")
     s.set_defaults(func=cmd_evaluate)
 
     s = sub.add_parser("demo", help="the main job: detailize test shapes, meshes + picture sheet, live SDS run")

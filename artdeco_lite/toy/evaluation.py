@@ -1,5 +1,6 @@
-"""Evaluating detailizers in the toy world: test shapes, the canonical eval views, the structure scores and
-the toy judge's style score (the stand-in for the paper's CLIP score), and a plain-text table.
+"""Evaluating detailizers in the toy world: test shapes, the canonical eval views, the structure scores, the
+toy judge's style score (the stand-in for the paper's CLIP score), the detail figures relative to the toy
+world's truth for the same coarse shape (:func:`detail_figures`, :func:`relative_detail`), and a plain-text table.
 
 Used by the demo, the CLI's ``evaluate``, ``reproduce``, the training scripts and the notebooks.
 """
@@ -11,10 +12,13 @@ import time
 import numpy as np
 import torch
 
-from ..metrics import structure_scores
+from ..metrics import carved_fraction, structure_scores, surface_detail, texture_energy, texture_period
 
 __all__ = ["test_shapes", "render_views", "render_coarse", "judge_missing", "evaluate_detailizer", "style_score",
-           "render_fid", "format_table", "summarize", "TABLE_LEGEND", "SUMMARY_COLUMNS"]
+           "render_fid", "format_table", "summarize", "TABLE_LEGEND", "SUMMARY_COLUMNS", "detail_figures",
+           "truth_figures", "relative_detail", "DETAIL_KEYS", "TRUTH_SEED"]
+
+TRUTH_SEED = 0  # texture phase of the toy world's truth the detail figures are relative to
 
 
 def say(cfg, msg: str) -> None:
@@ -49,13 +53,16 @@ def test_shapes(category: str, n: int, k: int = 16, cfg: DemoConfig | None = Non
 
 
 # --------------------------------------------------------------------------- rendering
-def render_views(density, albedo, size: int = 64, n_samples: int = 96) -> torch.Tensor:
-    """The 4 canonical eval views (azimuth 0/90/180/270, elevation 15) -> rgb (4, 3, size, size) in [0, 1]."""
+def render_views(density, albedo, size: int = 64, n_samples: int = 96, with_opacity: bool = False):
+    """The 4 canonical eval views (azimuth 0/90/180/270, elevation 15) -> rgb (4, 3, size, size) in [0, 1] on
+    white; with ``with_opacity`` the pair (rgb, opacity (4, 1, size, size))."""
     from ..cameras import canonical_views
     from ..render import render
 
     with torch.no_grad():
-        return render(density, albedo, canonical_views(), size, size, n_samples=n_samples).rgb.clamp(0, 1)
+        out = render(density, albedo, canonical_views(), size, size, n_samples=n_samples)
+    rgb = out.rgb.clamp(0, 1)
+    return (rgb, out.opacity.clamp(0, 1)) if with_opacity else rgb
 
 
 def render_coarse(voxels, size: int = 64, n_samples: int = 96) -> np.ndarray:
@@ -82,6 +89,50 @@ def render_coarse(voxels, size: int = 64, n_samples: int = 96) -> np.ndarray:
     return np.repeat(np.clip(grey_img, 0, 1)[..., None], 3, axis=-1)
 
 
+# --------------------------------------------------------------------------- detail relative to the truth
+DETAIL_KEYS = ("texture", "scale", "carved", "detail")  # relative_detail's keys (evaluate_detailizer's columns)
+
+
+def detail_figures(density, coarse, views: torch.Tensor, opacity: torch.Tensor) -> dict:
+    """The absolute detail figures of one detailed shape (:mod:`artdeco_lite.metrics`), from its density
+    (K, K, K), its coarse input (k, k, k) and its canonical views (4, 3, H, W) + opacity (4, 1, H, W)
+    (:func:`render_views` with ``with_opacity``): texture_energy, texture_period (px at 32 px),
+    carved_fraction, surface_detail."""
+    return {"texture_energy": texture_energy(views, opacity), "texture_period": texture_period(views, opacity),
+            "carved_fraction": carved_fraction(density, coarse), "surface_detail": surface_detail(density, coarse)}
+
+
+def truth_figures(style: str, coarse, seed: int = TRUTH_SEED, image_size: int = 64, n_samples: int = 96) -> dict:
+    """:func:`detail_figures` of the toy world's truth ``apply_style(style, coarse, seed=seed)`` (64^3 for k = 16),
+    rendered like the detailizer's output (:func:`render_views`)."""
+    from .styles import apply_style
+
+    v = np.asarray(coarse, bool)
+    density, albedo = apply_style(style, v, seed=seed)
+    return detail_figures(density, v, *render_views(density, albedo, image_size, n_samples, with_opacity=True))
+
+
+def _ratio(a: float, b: float, floor: float = 1e-9) -> float:
+    return a / b if np.isfinite(a) and np.isfinite(b) and abs(b) > floor else math.nan
+
+
+def relative_detail(figures: dict, truth: dict) -> dict:
+    """Output figures / truth figures (:data:`DETAIL_KEYS`), 1 = as much detail as the toy world's truth:
+
+    * texture = texture energy ratio (flat mean colour ~0.05, truth at another seed ~0.6-1.9);
+    * scale = texture period ratio (> 1: coarser than the truth, e.g. two broad bands for many thin
+      stripes; only meaningful where texture is not ~0);
+    * carved = carved-fraction ratio (0 for the full upsampled coarse shape);
+    * detail = surface-detail ratio.
+    carved and detail are nan for styles whose truth does not change geometry (ratio to 0), as is scale for
+    outputs with no texture energy at all.
+    """
+    return {"texture": _ratio(figures["texture_energy"], truth["texture_energy"]),
+            "scale": _ratio(figures["texture_period"], truth["texture_period"]),
+            "carved": _ratio(figures["carved_fraction"], truth["carved_fraction"], 1e-3),
+            "detail": _ratio(figures["surface_detail"], truth["surface_detail"], 1e-3)}
+
+
 # --------------------------------------------------------------------------- evaluation
 def judge_missing() -> str | None:
     """None if the toy judge (module + weights) loads, else why not (one line)."""
@@ -95,15 +146,21 @@ def judge_missing() -> str | None:
 
 
 def evaluate_detailizer(det, shapes, prompt: str, image_size: int = 64, n_samples: int = 96, style: bool = True,
-                        keep: bool = False, progress: str | None = None) -> list[dict]:
+                        keep: bool = False, progress: str | None = None, detail: bool = True) -> list[dict]:
     """Detailize each (label, voxels) in ``shapes`` and score it.
 
     Returns one dict per shape: label, strict_iou, loose_iou, style (toy judge; nan without it), ms (wall
-    time of ``det.detailize``), and with ``keep`` also coarse, density, albedo and views (4, 3, H, W).
+    time of ``det.detailize``), with ``detail`` (and a prompt) the :data:`DETAIL_KEYS` ratios to the toy
+    world's truth for the same coarse shape (:func:`relative_detail`; nan without a prompt) plus the
+    absolute figures of output and truth under "figures" / "truth", and with ``keep`` also coarse, density,
+    albedo and views (4, 3, H, W).
     """
     from tqdm.auto import tqdm
 
+    from .text import parse_prompt
+
     judge_ok = style and bool(prompt) and judge_missing() is None
+    style_name = parse_prompt(prompt)[0] if prompt and detail else None
     det.detailize(shapes[0][1])  # warm-up (allocations, kernel selection) so ms is the steady state
     rows = []
     for label, v in tqdm(shapes, desc=progress or "detailize", leave=False, disable=progress is None):
@@ -111,9 +168,14 @@ def evaluate_detailizer(det, shapes, prompt: str, image_size: int = 64, n_sample
         density, albedo = det.detailize(v)
         ms = (time.perf_counter() - t0) * 1e3
         s = structure_scores(density, v)
-        row = {"label": label, "strict_iou": s.strict_iou, "loose_iou": s.loose_iou, "ms": ms, "style": math.nan}
-        if judge_ok or keep:
-            views = render_views(density, albedo, image_size, n_samples)
+        row = {"label": label, "strict_iou": s.strict_iou, "loose_iou": s.loose_iou, "ms": ms, "style": math.nan,
+               **dict.fromkeys(DETAIL_KEYS, math.nan)}
+        if judge_ok or keep or style_name:
+            views, opacity = render_views(density, albedo, image_size, n_samples, with_opacity=True)
+            if style_name:
+                row["figures"] = detail_figures(density, v, views, opacity)
+                row["truth"] = truth_figures(style_name, v, image_size=image_size, n_samples=n_samples)
+                row.update(relative_detail(row["figures"], row["truth"]))
             if judge_ok:
                 row["style"] = style_score(views, prompt)  # toy CLIP-score analogue, in [0, 100]
             if keep:
@@ -140,17 +202,26 @@ def format_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
 
 TABLE_LEGEND = ("Strict-IoU = |v & v'| / |v | v'|, Loose-IoU = |v & v'| / |v|  (v' = density > 30 max-pooled to k; "
                 "supplementary 'Evaluation metrics')\n"
-                "style = the toy judge's CLIP-score analogue, 100 * p(prompt's style | view), chance 12.5\n"
+                "style = the toy judge's CLIP-score analogue, 100 * p(prompt's style | view); it also knows palette "
+                "twins and an 'untextured' class, so a flat mean colour scores low\n"
+                "texture / scale / carved / detail = output / toy-world truth for the same coarse shape (1 = as the "
+                "truth): high-passed luminance energy at 32 px, dominant texture period (> 1 coarser), carved "
+                "fraction of up(v), surface-to-volume excess; n/a where the truth has none\n"
                 "ms/shape = one detailization (k^3 -> (4k)^3) on this machine")
 
 SUMMARY_COLUMNS = [("detailizer", "detailizer", ""), ("prompt", "prompt", ""), ("n", "shapes", "d"),
                    ("strict_iou", "Strict-IoU", ".3f"), ("loose_iou", "Loose-IoU", ".3f"),
-                   ("style", "style", ".1f"), ("ms", "ms/shape", ".1f")]
+                   ("style", "style", ".1f"), ("texture", "texture", ".2f"), ("scale", "scale", ".2f"),
+                   ("carved", "carved", ".2f"), ("detail", "detail", ".2f"), ("ms", "ms/shape", ".1f")]
 
 
 def summarize(name: str, prompt: str, rows: list[dict]) -> dict:
-    """Means over shapes of one detailizer's rows (for :data:`SUMMARY_COLUMNS`)."""
+    """Means over shapes of one detailizer's rows (for :data:`SUMMARY_COLUMNS`); the detail ratios ignore
+    shapes where they are nan (nan if all are)."""
     mean = {k: float(np.mean([r[k] for r in rows])) for k in ("strict_iou", "loose_iou", "style", "ms")}
+    for k in DETAIL_KEYS:
+        vals = [r.get(k, math.nan) for r in rows]
+        mean[k] = float(np.nanmean(vals)) if np.isfinite(vals).any() else math.nan
     return {"detailizer": name, "prompt": prompt or "-", "n": len(rows), **mean}
 
 
