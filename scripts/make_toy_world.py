@@ -1,6 +1,7 @@
 """Render the toy world (train + held-out splits) that the toy prior and the judge are trained on.
 
     python scripts/make_toy_world.py --seed 0 --out outputs/toyworld --groups-per-prompt 40
+    python scripts/make_toy_world.py --seed 0 --out outputs/judgeworld --styles judge   # + distractor styles
 
 Writes ``{out}/train.npz`` (coarse train split) and ``{out}/heldout.npz`` (coarse *test* split, seed + 1,
 ``--heldout-groups-per-prompt`` groups) plus ``{out}/meta.json`` (config, sizes, generation time).
@@ -17,7 +18,8 @@ from pathlib import Path
 
 import torch
 
-from artdeco_lite.toy.toyworld import DEFAULT_DIR, ToyWorldConfig, make_toy_world, save_toy_world
+from artdeco_lite.toy.toyworld import (ALL_STYLES, DEFAULT_DIR, STYLES, ToyWorldConfig, make_toy_world,
+                                       save_toy_world)
 
 
 def main(argv=None) -> None:
@@ -31,9 +33,12 @@ def main(argv=None) -> None:
     ap.add_argument("--render-res", type=int, default=ToyWorldConfig.render_res, help="render side before downsampling")
     ap.add_argument("--threads", type=int, default=1,
                     help="torch threads (1 is fastest on a shared 2-core machine; raise it on an idle laptop)")
+    ap.add_argument("--styles", default="prior", help="'prior' (the 8 prompt styles, what the toy prior is "
+                    "trained on), 'judge' (+ the judge-only distractor styles), or a comma-separated list")
     ap.add_argument("--splits", default="train,heldout", help="comma-separated subset of train,heldout")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    styles = {"prior": STYLES, "judge": ALL_STYLES}.get(args.styles) or tuple(args.styles.split(","))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta_path = out / "meta.json"
@@ -43,7 +48,7 @@ def main(argv=None) -> None:
             raise SystemExit(f"unknown split {split!r}; use train and/or heldout")
         n = args.groups_per_prompt if split == "train" else args.heldout_groups_per_prompt
         cfg = ToyWorldConfig(groups_per_prompt=n, size=args.size, render_res=args.render_res,
-                             split="train" if split == "train" else "test",
+                             split="train" if split == "train" else "test", styles=styles,
                              seed=args.seed if split == "train" else args.seed + 1)
         t0 = time.time()
         world = make_toy_world(cfg, progress=True)

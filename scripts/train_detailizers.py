@@ -77,8 +77,9 @@ def evaluate(path: Path, n_shapes: int = EVAL_SHAPES) -> dict:
     keys = ("strict_iou", "loose_iou", "style", *DETAIL_KEYS)
     return {"n_shapes": len(rows), "split": "test", "categories": cats,
             **{k: round(mean[k], 4) for k in keys + ("ms",)},
-            "style_note": judge_missing() or "toy judge: 100 * p(prompt's style | view), chance 12.5",
-            "detail_note": "texture / scale / carved / detail: output / toy-world truth (seed 0) for the same shape",
+            "style_note": judge_missing() or ("toy judge: 100 * p(prompt's style | view) over 8 styles, 2 palette "
+                                              "twins and 'untextured', chance 9.1"),
+            "detail_note": "texture / scale / carved / detail: output / toy-world truth (mean of seeds 0, 1) for the same shape",
             "ms_note": "one detailization k^3 -> (4k)^3, 1 torch thread, mean over the shapes",
             "eval_wall_s": round(time.perf_counter() - t0, 1),
             "per_shape": [{k: (round(float(r[k]), 4) if k != "label" else r[k])

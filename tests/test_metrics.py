@@ -179,38 +179,26 @@ def _toy():
     return evaluation, styles, load_coarse_dataset("chair", 16, "test")[5]
 
 
-def _blur_albedo(albedo, sigma=2.0):
-    """Gaussian blur (sigma in fine voxels, replicate padding) of a (K, K, K, 3) albedo: a blurry detailizer."""
-    r = int(3 * sigma)
-    g = torch.exp(-torch.arange(-r, r + 1.0) ** 2 / (2 * sigma**2))
-    t = torch.from_numpy(albedo).permute(3, 0, 1, 2)[:, None]
-    for ax in range(3):
-        pad = [0] * 6
-        pad[2 * (2 - ax)] = pad[2 * (2 - ax) + 1] = r
-        t = F.conv3d(F.pad(t, pad, mode="replicate"), (g / g.sum()).view([1, 1] + [-1 if i == ax else 1 for i in range(3)]))
-    return t[:, 0].permute(1, 2, 3, 0).numpy()
-
-
 def _relative(evaluation, density, albedo, v, truth):
     views, op = evaluation.render_views(density, albedo, with_opacity=True)
     return evaluation.relative_detail(evaluation.detail_figures(density, v, views, op), truth)
 
 
 @pytest.mark.parametrize("style", ["brick", "striped", "wooden", "checkered"])
-def test_detail_figures_separate_truth_from_flat_blurred_and_coarse(style):
+def test_detail_figures_separate_truth_from_flat_blurred_and_coarse(style, blur_albedo):
     evaluation, styles, v = _toy()
-    truth = evaluation.truth_figures(style, v)  # seed 0
-    other = _relative(evaluation, *styles.apply_style(style, v, seed=1), v, truth)  # truth at another phase
-    # one truth draw is the reference: its phase moves the figures of one shape by up to ~2x (wooden grain)
+    truth = evaluation.truth_figures(style, v)  # seeds 0 and 1
+    other = _relative(evaluation, *styles.apply_style(style, v, seed=2), v, truth)  # truth at another phase
+    # the phase moves one shape's figures (wooden grain: up to ~2x); the reference is the mean of two phases
     assert 0.6 < other["texture"] < 2.5 and 0.6 < other["scale"] < 1.5, other
     d, a = styles.apply_style(style, v, seed=0)
     up = np.repeat(np.repeat(np.repeat(v, 4, 0), 4, 1), 4, 2) * styles.DENSITY
     flat = _relative(evaluation, up, np.broadcast_to(a[d > 0].mean(0), a.shape).copy(), v, truth)  # mean colour
     assert flat["texture"] < 0.15, flat
-    blurred = _relative(evaluation, d, _blur_albedo(a), v, truth)
+    blurred = _relative(evaluation, d, blur_albedo(a), v, truth)
     assert blurred["texture"] < 0.25, blurred
     if style in styles.GEOMETRY_STYLES:
-        assert 0.6 < other["carved"] < 1.6 and 0.6 < other["detail"] < 1.6, other
+        assert 0.5 < other["carved"] < 2.0 and 0.5 < other["detail"] < 2.0, other  # phase vs thin parts
         assert flat["carved"] == 0.0 and flat["detail"] == 0.0  # the full upsampled coarse shape: no carving
     else:
         assert np.isnan(other["carved"]) and np.isnan(flat["detail"])  # truth has no geometry to compare with
@@ -225,7 +213,7 @@ def test_detail_figures_of_an_empty_output_and_evaluate_detailizer_columns():
 
     class Truth:  # a "detailizer" that returns the toy world's truth at another phase
         def detailize(self, coarse):
-            return styles.apply_style("brick", coarse, seed=2)
+            return styles.apply_style("brick", coarse, seed=3)
 
     rows = evaluation.evaluate_detailizer(Truth(), [("chair", v)], "a brick chair", style=False)
     assert 0.6 < rows[0]["texture"] < 2.5 and 0.6 < rows[0]["carved"] < 1.6

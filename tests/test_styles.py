@@ -106,3 +106,35 @@ def test_bad_input():
     with pytest.raises(ValueError, match="factor"):
         apply_style("brick", SHAPES["chair"], factor=1)
     assert style_palette("golden").shape == (2, 3)
+
+
+# ------------------------------------------------------------------ judge-only palette twins (issue 11)
+def _pattern_stats(d, a):
+    """Albedo std over the shape (3,) and the anisotropy of the pattern: mean |luminance step| to the next voxel
+    along x, y, z, divided by the largest of the three (3,)."""
+    lum, inside = a.mean(-1), d > 0
+    steps = [np.abs(np.diff(lum, axis=ax))[(np.diff(inside, axis=ax) == 0) & np.delete(inside, 0, ax)].mean()
+             for ax in range(3)]
+    return np.concatenate([a[inside].std(0), np.array(steps) / max(steps)])
+
+
+def test_distractors_share_a_palette_with_a_style_but_not_its_texture_and_stay_out_of_the_vocabulary():
+    from artdeco_lite.toy.styles import ALL_STYLES, DISTRACTOR_INFO, DISTRACTOR_STYLES
+    from artdeco_lite.toy.text import VOCAB, Tokenizer
+    from artdeco_lite.toy.toy_prior import DEFAULT_PRIOR_PATH
+
+    assert len(DISTRACTOR_STYLES) >= 2 and ALL_STYLES[:len(STYLES)] == STYLES
+    for twin, (_, palette_of, rule_of) in DISTRACTOR_INFO.items():
+        assert palette_of in STYLES and rule_of in STYLES and palette_of != rule_of
+        np.testing.assert_array_equal(style_palette(twin), style_palette(palette_of))  # palette says nothing
+        d, a = apply_style(twin, SHAPES["chair"], 4, seed=0)
+        dp, ap = styled(palette_of, "chair")
+        assert not (d > 30)[~upsample_nearest(SHAPES["chair"], 4)].any()  # carving only, like every style
+        assert np.abs(_pattern_stats(d, a) - _pattern_stats(dp, ap)).max() > 0.05  # same colours, another pattern
+        assert twin not in VOCAB  # judge-only: the prompt vocabulary (and so the toy prior) never sees it
+        with pytest.raises(ValueError, match="unknown word"):
+            Tokenizer().tokenize(f"a {twin} chair")
+    if DEFAULT_PRIOR_PATH.exists():  # the shipped prior was trained with exactly today's word -> id table
+        import torch
+
+        assert torch.load(DEFAULT_PRIOR_PATH, map_location="cpu", weights_only=True)["vocab"] == Tokenizer().word_to_id

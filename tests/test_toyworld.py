@@ -76,3 +76,11 @@ def test_style_swatches():
     means = np.stack([s.reshape(-1, 3).mean(0) for s in sw.values()])
     assert all(s.shape == (16, 16, 3) for s in sw.values())
     assert np.abs(means[:, None] - means[None]).max(-1)[np.triu_indices(len(STYLES), 1)].min() > 0.01
+
+
+def test_toy_world_renders_judge_only_distractors_with_plain_labels():
+    cfg = ToyWorldConfig(groups_per_prompt=2, size=16, render_res=16, n_samples=32, styles=("tiled",),
+                         categories=("chair", "table"), seed=3)
+    w = make_toy_world(cfg)
+    assert len(w) == 4  # distractors get no "piece of furniture" relabel: they have no prompt
+    assert list(w.prompts) == ["a tiled chair"] * 2 + ["a tiled table"] * 2 and set(w.styles) == {"tiled"}

@@ -222,7 +222,7 @@ COLUMNS = [("run", "run", ""), ("test_strict_iou", "S-IoU", ".3f"), ("test_loose
            ("ood_render_fid", "OOD FID", ".1f"), ("s_per_shape", "s/shape", ".3f"), ("train_s", "train s", ".0f"),
            ("s_per_step", "s/step", ".2f")]
 LEGEND = ("test = complex test chairs; OOD = chairs with 3, 6 or 8 legs (never trained on). S-/L-IoU = Strict-/Loose-IoU; "
-          "style = the toy judge's CLIP-score analogue (chance 12.5); FID = Render-FID analogue against the toy-world "
+          "style = the toy judge's CLIP-score analogue (chance 9.1); FID = Render-FID analogue against the toy-world "
           "ground truth of the same shapes (judge features; lower is better; small sets, compare within a column); "
           "s/shape = one feed-forward detailization (OOD set), for the baseline its whole per-shape optimisation.")
 

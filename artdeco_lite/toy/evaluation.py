@@ -16,9 +16,9 @@ from ..metrics import carved_fraction, structure_scores, surface_detail, texture
 
 __all__ = ["test_shapes", "render_views", "render_coarse", "judge_missing", "evaluate_detailizer", "style_score",
            "render_fid", "format_table", "summarize", "TABLE_LEGEND", "SUMMARY_COLUMNS", "detail_figures",
-           "truth_figures", "relative_detail", "DETAIL_KEYS", "TRUTH_SEED"]
+           "truth_figures", "relative_detail", "DETAIL_KEYS", "TRUTH_SEEDS"]
 
-TRUTH_SEED = 0  # texture phase of the toy world's truth the detail figures are relative to
+TRUTH_SEEDS = (0, 1)  # texture phases of the toy world's truth the detail figures are relative to (mean figures)
 
 
 def say(cfg, msg: str) -> None:
@@ -102,14 +102,19 @@ def detail_figures(density, coarse, views: torch.Tensor, opacity: torch.Tensor) 
             "carved_fraction": carved_fraction(density, coarse), "surface_detail": surface_detail(density, coarse)}
 
 
-def truth_figures(style: str, coarse, seed: int = TRUTH_SEED, image_size: int = 64, n_samples: int = 96) -> dict:
-    """:func:`detail_figures` of the toy world's truth ``apply_style(style, coarse, seed=seed)`` (64^3 for k = 16),
-    rendered like the detailizer's output (:func:`render_views`)."""
+def truth_figures(style: str, coarse, seeds=TRUTH_SEEDS, image_size: int = 64, n_samples: int = 96) -> dict:
+    """:func:`detail_figures` of the toy world's truth ``apply_style(style, coarse, seed=s)`` (64^3 for k = 16),
+    rendered like the detailizer's output (:func:`render_views`), averaged over ``seeds``: one texture phase
+    alone can move a shape's figures by 2-4x (a surface that misses the dot lattice has no dots)."""
     from .styles import apply_style
 
     v = np.asarray(coarse, bool)
-    density, albedo = apply_style(style, v, seed=seed)
-    return detail_figures(density, v, *render_views(density, albedo, image_size, n_samples, with_opacity=True))
+    figs = []
+    for seed in seeds:
+        density, albedo = apply_style(style, v, seed=int(seed))
+        figs.append(detail_figures(density, v, *render_views(density, albedo, image_size, n_samples, with_opacity=True)))
+    return {k: float(np.nanmean([f[k] for f in figs])) if np.isfinite([f[k] for f in figs]).any() else math.nan
+            for k in figs[0]}
 
 
 def _ratio(a: float, b: float, floor: float = 1e-9) -> float:
@@ -119,7 +124,7 @@ def _ratio(a: float, b: float, floor: float = 1e-9) -> float:
 def relative_detail(figures: dict, truth: dict) -> dict:
     """Output figures / truth figures (:data:`DETAIL_KEYS`), 1 = as much detail as the toy world's truth:
 
-    * texture = texture energy ratio (flat mean colour ~0.05, truth at another seed ~0.6-1.9);
+    * texture = texture energy ratio (flat mean colour ~0, truth at another seed ~0.7-1.5);
     * scale = texture period ratio (> 1: coarser than the truth, e.g. two broad bands for many thin
       stripes; only meaningful where texture is not ~0);
     * carved = carved-fraction ratio (0 for the full upsampled coarse shape);
@@ -202,7 +207,7 @@ def format_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
 
 TABLE_LEGEND = ("Strict-IoU = |v & v'| / |v | v'|, Loose-IoU = |v & v'| / |v|  (v' = density > 30 max-pooled to k; "
                 "supplementary 'Evaluation metrics')\n"
-                "style = the toy judge's CLIP-score analogue, 100 * p(prompt's style | view); it also knows palette "
+                "style = the toy judge's CLIP-score analogue, 100 * p(prompt's style | view), chance 9.1; it also knows palette "
                 "twins and an 'untextured' class, so a flat mean colour scores low\n"
                 "texture / scale / carved / detail = output / toy-world truth for the same coarse shape (1 = as the "
                 "truth): high-passed luminance energy at 32 px, dominant texture period (> 1 coarser), carved "

@@ -6,7 +6,7 @@ world's styles, so artdeco-lite trains an *independent* judge on single toy-worl
 (``scripts/train_judge.py``). It is never used to train the detailizer (that would let it be gamed).
 
 * :func:`style_score` -- CLIP-score analogue: ``100 * mean_i p_judge(style(prompt) | image_i)``, in [0, 100]
-  (chance = 100 / 8 = 12.5). Like the paper's score it averages over views of the generated shape; unlike
+  (chance = 100 / 11). Like the paper's score it averages over views of the generated shape; unlike
   CLIP's cosine it is a calibrated probability, and it only reads the prompt's style (the judge also
   predicts the category, see :func:`classify`).
 * :func:`render_fid` -- Render-FID analogue: the Fréchet distance between Gaussians fitted to the judge's
@@ -14,6 +14,12 @@ world's styles, so artdeco-lite trains an *independent* judge on single toy-worl
   toy-world renders of the same prompt), as FID does with Inception pool features.
 
 Images of any size are area-resized to 32x32; any background colour is fine (trained with random ones).
+
+The judge's style head has :data:`JUDGE_CLASSES`: the 8 prompt styles, the judge-only palette twins
+(:data:`artdeco_lite.toy.styles.DISTRACTOR_STYLES`: "tiled" has brick's colours, "mottled" striped's) and
+"untextured" (flat mean-colour and blurred renders, made on the fly in training). So palette alone does
+not win a style's probability: a render must show the style's texture (issue 11: the first judge, trained on
+8 styles with 8 palettes, gave 99.4 to a flat brown chair for "wooden").
 """
 from __future__ import annotations
 
@@ -25,15 +31,19 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..metrics import gaussian_blur
 from ..paths import data_path, missing_data_error
 from .shapes import CATEGORIES
-from .styles import STYLES
+from .styles import ALL_STYLES
 from .text import parse_prompt
 
-__all__ = ["JudgeConfig", "JudgeNet", "JUDGE_PATH", "load_judge", "save_judge", "classify", "judge_features",
-           "style_score", "render_fid", "frechet_distance", "prepare_images"]
+__all__ = ["JudgeConfig", "JudgeNet", "JUDGE_PATH", "JUDGE_CLASSES", "UNTEXTURED", "load_judge", "save_judge",
+           "classify", "judge_features", "style_score", "render_fid", "frechet_distance", "prepare_images", "flat_views",
+           "blurred_views"]
 
 JUDGE_PATH = data_path("judge", "judge.pt")  # artdeco_lite.paths (ARTDECO_DATA_DIR overrides)
+UNTEXTURED = "untextured"  # the negative class: flat mean-colour and blurred renders
+JUDGE_CLASSES: tuple[str, ...] = ALL_STYLES + (UNTEXTURED,)  # the style head's classes, in order
 
 
 @dataclass
@@ -41,12 +51,13 @@ class JudgeConfig:
     widths: tuple = (16, 32, 64)  # conv widths at 32, 16, 8 pixels (two 3x3 convs each, then 2x2 pooling)
     feature_dim: int = 128  # penultimate feature size (the Render-FID features)
     image_size: int = 32  # input side; larger/smaller images are area-resized
-    n_styles: int = len(STYLES)  # style head
+    n_styles: int = len(JUDGE_CLASSES)  # style head (prompt styles, palette twins, untextured)
     n_categories: int = len(CATEGORIES)  # category head
 
 
 class JudgeNet(nn.Module):
-    """(N, 3, 32, 32) in [0, 1] -> features (N, D), style logits (N, n_styles), category logits (N, n_cat)."""
+    """(N, 3, 32, 32) in [0, 1] -> features (N, D), style logits (N, n_styles) over :data:`JUDGE_CLASSES`,
+    category logits (N, n_cat)."""
 
     def __init__(self, cfg: JudgeConfig = JudgeConfig()) -> None:
         super().__init__()
@@ -87,9 +98,9 @@ def load_judge(path=None) -> JudgeNet:
         cfg = ck["config"]
         net = JudgeNet(JudgeConfig(**{**cfg, "widths": tuple(cfg["widths"])}))
         net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ck["state_dict"].items()})
-        if list(ck["styles"]) != list(STYLES) or list(ck["categories"]) != list(CATEGORIES):
+        if list(ck["styles"]) != list(JUDGE_CLASSES) or list(ck["categories"]) != list(CATEGORIES):
             raise ValueError(f"judge at {p} was trained for styles {ck['styles']} / categories "
-                             f"{ck['categories']}; this package has {STYLES} / {CATEGORIES}: retrain it")
+                             f"{ck['categories']}; this package has {JUDGE_CLASSES} / {CATEGORIES}: retrain it")
         net.meta = ck.get("meta", {})
         _CACHE[key] = net.eval()
     return _CACHE[key]
@@ -102,7 +113,7 @@ def save_judge(net: JudgeNet, path, meta: dict | None = None) -> Path:
     sd = {k: v.half() if v.is_floating_point() else v for k, v in net.state_dict().items()}
     cfg = asdict(net.cfg)
     cfg["widths"] = list(cfg["widths"])
-    torch.save({"state_dict": sd, "config": cfg, "styles": list(STYLES), "categories": list(CATEGORIES),
+    torch.save({"state_dict": sd, "config": cfg, "styles": list(JUDGE_CLASSES), "categories": list(CATEGORIES),
                 "meta": meta or {}}, p)
     return p
 
@@ -122,9 +133,28 @@ def prepare_images(images, size: int = 32) -> torch.Tensor:
     return x.clamp(0.0, 1.0)
 
 
+def flat_views(fg: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+    """Untextured negative: each view's mean colour on its silhouette. Premultiplied views fg (N, 3, S, S) and
+    alpha (N, 1, S, S) -> premultiplied (N, 3, S, S) (composite with ``+ (1 - alpha) * background``)."""
+    return fg.sum((2, 3), keepdim=True) / alpha.sum((2, 3), keepdim=True).clamp(min=1e-3) * alpha
+
+
+def blurred_views(fg: torch.Tensor, alpha: torch.Tensor, sigma) -> torch.Tensor:
+    """Untextured negative: the colour blurred inside the sharp silhouette (normalised Gaussian blur, sigma px:
+    a float or one per view (N,)). Same layout as :func:`flat_views`."""
+    sig = torch.as_tensor(sigma, dtype=torch.float32).expand(len(fg))
+    out = torch.empty_like(fg)
+    for i, s in enumerate(sig.tolist()):  # one sigma per view (cheap at 32 px)
+        f, a = fg[i:i + 1], alpha[i:i + 1]
+        colour = torch.cat([gaussian_blur(f[:, c:c + 1], s) for c in range(3)], 1) / gaussian_blur(a, s).clamp(min=1e-3)
+        out[i] = (colour.clamp(0, 1) * a)[0]
+    return out
+
+
 @torch.no_grad()
 def classify(images, judge: JudgeNet | None = None) -> dict:
-    """Judge's probabilities: ``{"style": (N, n_styles), "category": (N, n_categories)}`` (torch, rows sum to 1)."""
+    """Judge's probabilities: ``{"style": (N, len(JUDGE_CLASSES)), "category": (N, n_categories)}`` (torch, rows
+    sum to 1)."""
     net = judge if judge is not None else load_judge()
     _, ls, lc = net(prepare_images(images, net.cfg.image_size))
     return {"style": ls.softmax(-1), "category": lc.softmax(-1)}
@@ -144,7 +174,7 @@ def style_score(images, prompt: str, judge: JudgeNet | None = None) -> float:
     prompt : e.g. "a wooden chair" (synonyms accepted; only the style is scored).
     """
     style, _ = parse_prompt(prompt)
-    p = classify(images, judge)["style"][:, STYLES.index(style)]
+    p = classify(images, judge)["style"][:, JUDGE_CLASSES.index(style)]
     return float(100.0 * p.mean())
 
 

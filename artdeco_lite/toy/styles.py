@@ -18,6 +18,12 @@ Every style maps a coarse occupancy ``v`` (k, k, k) to ``(density (K, K, K), alb
   (periods of 6-12 fine voxels = 3-6 pixels in a 32x32 render of the whole shape).
 
 Deliberate departure: real styles are open-ended text; here there are eight closed-form styles.
+
+**Distractor styles** (:data:`DISTRACTOR_STYLES`, judge-only): each takes the *palette* of one style and the
+*pattern and geometry rule* of another ("tiled" = brick's red / cream as checkered's tiles; "mottled" =
+striped's teal / orange as mossy's patches and bumps), so palette alone does not identify a style and a judge trained
+with them must read texture. They are not in :data:`STYLES`, so not in the prompt vocabulary
+(:mod:`artdeco_lite.toy.text`) nor in the toy prior's training data: the shipped prior is unaffected.
 """
 from __future__ import annotations
 
@@ -27,7 +33,8 @@ import torch.nn.functional as F
 
 from ..voxels import upsample_nearest, validate_voxels
 
-__all__ = ["STYLES", "STYLE_INFO", "GEOMETRY_STYLES", "DENSITY", "apply_style", "style_palette"]
+__all__ = ["STYLES", "STYLE_INFO", "GEOMETRY_STYLES", "DISTRACTOR_STYLES", "DISTRACTOR_INFO", "ALL_STYLES",
+           "DENSITY", "apply_style", "style_palette"]
 
 DENSITY = 50.0  # density inside the detailed shape (1/length); paper's occupancy threshold is 30
 
@@ -45,6 +52,14 @@ STYLE_INFO: dict[str, tuple[str, bool]] = {
 STYLES: tuple[str, ...] = tuple(STYLE_INFO)
 GEOMETRY_STYLES: tuple[str, ...] = tuple(s for s, (_, geo) in STYLE_INFO.items() if geo)
 
+# Judge-only palette twins: name -> (one-line description, palette of, pattern + geometry rule of).
+DISTRACTOR_INFO: dict[str, tuple[str, str, str]] = {
+    "tiled": ("brick's red / cream as a 3D checkerboard of tiles (6-voxel cells); plain geometry", "brick", "checkered"),
+    "mottled": ("striped's teal / orange in mossy's two-tone patches over a bumpy surface", "striped", "mossy"),
+}
+DISTRACTOR_STYLES: tuple[str, ...] = tuple(DISTRACTOR_INFO)
+ALL_STYLES: tuple[str, ...] = STYLES + DISTRACTOR_STYLES  # what apply_style accepts (and the judge knows)
+
 # Base colours (RGB in [0, 1]); each style mixes two of them with its pattern.
 _PALETTE = {
     "wooden": ((0.62, 0.40, 0.20), (0.36, 0.20, 0.08)),
@@ -58,15 +73,21 @@ _PALETTE = {
 }
 
 
-def style_palette(style: str) -> np.ndarray:
-    """The two base colours of a style, (2, 3) float32 (e.g. for a legend)."""
+def _palette_and_rule(style: str) -> tuple[str, str]:
+    """(palette owner, rule owner) of a style or distractor: a style is its own palette and rule."""
     _check_style(style)
-    return np.asarray(_PALETTE[style], dtype=np.float32)
+    return DISTRACTOR_INFO[style][1:] if style in DISTRACTOR_INFO else (style, style)
+
+
+def style_palette(style: str) -> np.ndarray:
+    """The two base colours of a style (or distractor), (2, 3) float32 (e.g. for a legend)."""
+    return np.asarray(_PALETTE[_palette_and_rule(style)[0]], dtype=np.float32)
 
 
 def _check_style(style: str) -> None:
-    if style not in STYLE_INFO:
-        raise ValueError(f"unknown style {style!r}; known styles: {', '.join(STYLES)}")
+    if style not in ALL_STYLES:
+        raise ValueError(f"unknown style {style!r}; known styles: {', '.join(STYLES)} "
+                         f"(judge-only distractors: {', '.join(DISTRACTOR_STYLES)})")
 
 
 # --------------------------------------------------------------------------- small voxel tools
@@ -220,7 +241,7 @@ def apply_style(style: str, coarse, factor: int = 4, seed: int = 0) -> tuple[np.
     Parameters
     ----------
     style : str
-        One of :data:`STYLES`.
+        One of :data:`STYLES`, or a judge-only distractor of :data:`DISTRACTOR_STYLES`.
     coarse : array_like bool, shape (k, k, k)
         Coarse occupancy (project convention: [x, y, z], z up).
     factor : int
@@ -235,16 +256,16 @@ def apply_style(style: str, coarse, factor: int = 4, seed: int = 0) -> tuple[np.
     albedo : np.ndarray float32, shape (K, K, K, 3)
         Solid texture in [0, 1] defined on the whole grid.
     """
-    _check_style(style)
+    palette, rule = _palette_and_rule(style)
     v = validate_voxels(coarse, name="coarse")
     if int(factor) != factor or factor < 2:
         raise ValueError(f"factor must be an integer >= 2 (styles need fine voxels); got {factor!r}")
-    rng = np.random.default_rng([int(seed), STYLES.index(style)])
+    rng = np.random.default_rng([int(seed), ALL_STYLES.index(style)])  # STYLES keep their indices
     occ = upsample_nearest(v, int(factor))
     X = np.indices(occ.shape, dtype=np.float32)  # (3, K, K, K) fine-voxel coordinates
     jitter = rng.uniform(-0.04, 0.04, size=3)  # per-sample colour variation
-    c0, c1 = (np.clip(np.asarray(c) + jitter, 0, 1) for c in _PALETTE[style])
-    shape, albedo = _RULES[style](occ, X, c0, c1, rng)
+    c0, c1 = (np.clip(np.asarray(c) + jitter, 0, 1) for c in _PALETTE[palette])
+    shape, albedo = _RULES[rule](occ, X, c0, c1, rng)
     shape = _keep_every_coarse_voxel(shape & occ, occ, int(factor))
     density = shape.astype(np.float32) * np.float32(DENSITY)
     return density, np.clip(albedo, 0.0, 1.0).astype(np.float32)

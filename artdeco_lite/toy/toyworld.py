@@ -26,7 +26,8 @@ import torch.nn.functional as F
 from ..cameras import sample_camera_group
 from ..render import render
 from .shapes import CATEGORIES
-from .styles import DENSITY, GEOMETRY_STYLES, STYLE_INFO, STYLES, apply_style, style_palette  # noqa: F401
+from .styles import (ALL_STYLES, DENSITY, DISTRACTOR_STYLES, GEOMETRY_STYLES, STYLE_INFO, STYLES,  # noqa: F401
+                     apply_style, style_palette)
 from .text import (CATEGORY_GROUPS, VOCAB, Tokenizer, all_prompts, make_prompt, parse_prompt,  # noqa: F401
                    prompt_categories)
 
@@ -51,7 +52,7 @@ class ToyWorldConfig:
     seed: int = 0  # seeds shape choice, augmentation, style phases, cameras and backgrounds
     white_background_p: float = 0.5  # share of groups on white (like the trainer); others: random colour per view
     camera: dict = field(default_factory=dict)  # extra kwargs for sample_camera_group (default = official)
-    styles: tuple = STYLES  # subset of styles to render (default: all)
+    styles: tuple = STYLES  # subset of ALL_STYLES to render (default: the prior's 8; the judge adds DISTRACTOR_STYLES)
     categories: tuple = CATEGORIES  # subset of categories to render (default: all)
 
 
@@ -129,9 +130,9 @@ def make_toy_world(cfg: ToyWorldConfig = ToyWorldConfig(), progress: bool = Fals
         raise ValueError(f"groups_per_prompt must be >= 2; got {cfg.groups_per_prompt}")
     rng = np.random.default_rng([cfg.seed, 0 if cfg.split == "train" else 1])
     gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
-    bad = [s for s in cfg.styles if s not in STYLES] + [c for c in cfg.categories if c not in CATEGORIES]
+    bad = [s for s in cfg.styles if s not in ALL_STYLES] + [c for c in cfg.categories if c not in CATEGORIES]
     if bad or not cfg.styles or not cfg.categories:
-        raise ValueError(f"styles/categories must be non-empty subsets of {STYLES} / {CATEGORIES}; bad: {bad}")
+        raise ValueError(f"styles/categories must be non-empty subsets of {ALL_STYLES} / {CATEGORIES}; bad: {bad}")
     pools = {c: _coarse_pool(c, cfg.k, cfg.split) for c in cfg.categories}
     rec = {n: [] for n in ("images", "opacity", "c2w", "fovy", "prompts", "styles", "categories", "coarse")}
     t0 = time.time()
@@ -152,7 +153,8 @@ def make_toy_world(cfg: ToyWorldConfig = ToyWorldConfig(), progress: bool = Fals
             rec["opacity"].append((alpha[:, 0].numpy() * 255 + 0.5).astype(np.uint8))
             rec["c2w"].append(cams.c2w.numpy().astype(np.float32))
             rec["fovy"].append(cams.fovy.numpy().astype(np.float32))
-            rec["prompts"].append(make_prompt(style, cat))
+            # distractors (judge-only) have no prompt in the vocabulary: a plain label, never tokenized
+            rec["prompts"].append(make_prompt(style, cat) if style in STYLES else f"a {style} {cat}")
             rec["styles"].append(style)
             rec["categories"].append(cat)
             rec["coarse"].append(v)
@@ -161,7 +163,7 @@ def make_toy_world(cfg: ToyWorldConfig = ToyWorldConfig(), progress: bool = Fals
     for group, members in CATEGORY_GROUPS.items():
         if not set(members) <= set(cfg.categories):
             continue
-        for style in cfg.styles:
+        for style in (s for s in cfg.styles if s in STYLES):
             picks = []
             for j, cat in enumerate(members):
                 n_take = cfg.groups_per_prompt // len(members) + (j < cfg.groups_per_prompt % len(members))
