@@ -5,7 +5,9 @@ the comment says so.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+import os
+from dataclasses import dataclass, fields
 
 import torch
 
@@ -15,6 +17,9 @@ from .voxels import DILATE_MODES
 __all__ = ["TrainConfig", "MASK_TARGETS"]
 
 MASK_TARGETS = ("coarse", "structure_mask")
+# field types _check_types enforces where the default's type does not say it (defaults of None)
+_KINDS = {"num_threads": int, "bf16": bool, "out_dir": str, "categories": tuple, "betas": tuple}
+_OPTIONAL = ("num_threads", "bf16", "out_dir", "categories")  # None allowed
 
 
 @dataclass
@@ -61,6 +66,7 @@ class TrainConfig:
         def bad(name, why):
             raise ValueError(f"TrainConfig.{name} {why}; got {getattr(self, name)!r}")
 
+        self._check_types(bad)  # first: the range checks below compare numbers (a str would raise TypeError)
         for name in ("k", "steps", "render_size", "n_samples", "n_groups", "width"):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 1:
@@ -107,6 +113,37 @@ class TrainConfig:
             self.categories = tuple(self.categories)
             if not self.categories:
                 bad("categories", "must name at least one category (or be None)")
+
+    def _check_types(self, bad) -> None:
+        """Each field has its annotated type: a --set or config-file value of the wrong kind (``lr="abc"``,
+        ``k=[16]``, ``betas=5``) or a non-finite float (``lr=Infinity``, ``guidance_scale=NaN``) is a ValueError."""
+        real = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
+        for f in fields(self):
+            v, kind = getattr(self, f.name), _KINDS.get(f.name, type(f.default))
+            if v is None and f.name in _OPTIONAL:
+                continue
+            if f.name == "out_dir" and isinstance(v, os.PathLike):
+                v = os.fspath(v)
+                setattr(self, f.name, v)
+            if kind is float:
+                if not real(v) or not math.isfinite(v):
+                    bad(f.name, "must be a finite number")
+                setattr(self, f.name, float(v))
+            elif kind is int and (not real(v) or v != int(v)):
+                bad(f.name, "must be an integer")
+            elif kind is int:
+                setattr(self, f.name, int(v))
+            elif kind is bool and not isinstance(v, bool):
+                bad(f.name, "must be true or false")
+            elif kind is str and not isinstance(v, str):
+                bad(f.name, "must be a string")
+        if not isinstance(self.betas, (tuple, list)) or len(self.betas) != 2 or not all(
+                real(b) and math.isfinite(b) for b in self.betas):
+            bad("betas", "must be two numbers in [0, 1)")
+        self.betas = tuple(float(b) for b in self.betas)
+        if self.categories is not None and (isinstance(self.categories, str) or not isinstance(
+                self.categories, (tuple, list)) or not all(isinstance(c, str) for c in self.categories)):
+            bad("categories", "must be a list of category names (or None)")
 
     @property
     def torch_device(self) -> torch.device:
