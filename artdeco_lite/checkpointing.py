@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["capture_rng_state", "restore_rng_state", "atomic_write", "atomic_torch_save", "training_state",
+__all__ = ["capture_rng_state", "restore_rng_state", "atomic_write", "atomic_write_text", "atomic_savez",
+           "atomic_torch_save", "remove_stale_temporaries", "check_writable_dir", "check_writable_file", "training_state",
            "load_checkpoint", "check_resumable"]
 
 
@@ -53,25 +54,132 @@ def _umask() -> int:
     return mask
 
 
+_TMP_PREFIX = ".tmp_"  # temporary files are ".tmp_<pid>_<random><suffix>" in the target's folder
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):  # someone else's process, or no way to tell: leave its file alone
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder) -> list[Path]:
+    """Delete the temporary files of atomic writes in ``folder`` whose writer process no longer exists.
+
+    A process killed with SIGKILL (or a power cut) during :func:`atomic_write` cannot clean up; the next atomic
+    write into the same folder does. Files of live processes (and any name this module did not make) are kept.
+    """
+    removed = []
+    for p in Path(folder).glob(_TMP_PREFIX + "*"):
+        pid = p.name[len(_TMP_PREFIX):].split("_", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            try:
+                p.unlink()
+                removed.append(p)
+            except OSError:
+                pass
+    return removed
+
+
+def _fsync(path, directory: bool = False) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0))
+    except OSError:  # e.g. directories cannot be opened on Windows
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
 def atomic_write(path, write) -> Path:
     """Write a file atomically: ``write(tmp)`` fills a temporary file in ``path``'s folder, then ``os.replace``.
 
-    A reader never sees a partial file, and on any error the temporary file is removed. The file gets the usual
-    permissions (0666 minus the umask), not mkstemp's 0600.
+    A reader never sees a partial file, and on any error the temporary file is removed. The data is fsync'ed
+    before the rename and the folder after it, so a power cut leaves the old file or the new one, never an
+    empty one. Leftovers of writers that were killed outright are removed (:func:`remove_stale_temporaries`).
+    The file gets the usual permissions (0666 minus the umask), not mkstemp's 0600.
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"cannot write {path}: it is a folder")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=path.suffix)
+    remove_stale_temporaries(path.parent)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{_TMP_PREFIX}{os.getpid()}_", suffix=path.suffix)
     os.close(fd)
     try:
         write(tmp)
         os.chmod(tmp, 0o666 & ~_umask())
+        _fsync(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+    _fsync(path.parent, directory=True)
     return path
+
+
+def check_writable_dir(folder, what: str = "folder") -> Path:
+    """Raise an OSError naming ``folder`` unless files can be written into it (it may not exist yet).
+
+    Tries for real (permissions lie for root and on read-only mounts such as /proc): creates the missing folders,
+    writes and deletes a probe file, then removes the folders it created, so nothing is left behind.
+    """
+    folder = Path(folder)
+    made = []
+    try:
+        p = folder
+        while not p.exists() and p.parent != p:
+            made.append(p)
+            p = p.parent
+        if not p.is_dir():
+            raise NotADirectoryError(f"cannot write the {what} {folder}: {p} is a file, not a folder")
+        for d in reversed(made):
+            d.mkdir()
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=f"{_TMP_PREFIX}{os.getpid()}_probe")
+        os.close(fd)
+        os.remove(probe)
+    except OSError as e:
+        if isinstance(e, NotADirectoryError) and str(e).startswith("cannot write"):
+            raise
+        raise type(e)(f"cannot write the {what} {folder}: {e.strerror or e}") from None
+    finally:
+        for d in made:
+            try:
+                d.rmdir()
+            except OSError:
+                pass
+    return folder
+
+
+def check_writable_file(path, what: str = "output file") -> Path:
+    """Raise an OSError naming ``path`` unless it can be written (not a folder; its folder writable). Writes
+    nothing; an existing file is left as it is (it would be replaced atomically)."""
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"cannot write the {what} {path}: it is a folder")
+    check_writable_dir(path.parent, what=f"{what} {path.name} into")
+    return path
+
+
+def atomic_write_text(path, text: str) -> Path:
+    """``Path(path).write_text(text)`` via :func:`atomic_write` (UTF-8)."""
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+
+def atomic_savez(path, **arrays) -> Path:
+    """``np.savez_compressed(path, **arrays)`` via :func:`atomic_write`; like numpy, adds ``.npz`` if missing."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    return atomic_write(path, lambda tmp: np.savez_compressed(tmp, **arrays))
 
 
 def atomic_torch_save(payload: dict, path) -> Path:

@@ -18,7 +18,10 @@ in one call with one optimiser (the official code runs two jobs; its stage 2 can
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import logging
+import signal
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -34,12 +37,14 @@ from .guidance import Guidance
 from .losses import mask_loss, sds_loss, total_loss
 from .networks import Detailizer, DetailizerConfig
 from .render import render, render_coarse_opacity
+from .runlog import RunLog, TrainingInterrupted, stop_on_signals
 from .schedules import CurriculumSchedules
 from .train_config import TrainConfig
 from .voxels import upsample_nearest_t, validate_voxels
 
-__all__ = ["TrainConfig", "TrainResult", "train_detailizer", "render_losses", "coarse_target", "save_preview",
-           "use_bf16_for"]
+__all__ = ["TrainConfig", "TrainResult", "TrainingInterrupted", "train_detailizer", "render_losses", "coarse_target",
+           "save_preview", "use_bf16_for"]
+logger = logging.getLogger(__name__)
 
 class TrainResult(NamedTuple):
     """``detailizer, history = train_detailizer(...)``; also ``result.detailizer``."""
@@ -129,7 +134,7 @@ def _load_shapes(cfg: TrainConfig, shapes) -> torch.Tensor:
     return torch.from_numpy(np.stack(arr).astype(np.float32))[:, None]
 
 
-RESUME_MAY_DIFFER = ("preview_every", "checkpoint_every", "out_dir", "num_threads")  # not the maths
+RESUME_MAY_DIFFER = ("preview_every", "checkpoint_every", "out_dir", "num_threads", "tensorboard")  # not the maths
 
 
 def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resume: bool | str = False,
@@ -158,6 +163,15 @@ def train_detailizer(config: TrainConfig, guidance: Guidance, shapes=None, resum
     Returns
     -------
     TrainResult(detailizer, history): history is one dict per step (losses, lambda_reg, t range, time).
+
+    Raises
+    ------
+    TrainingInterrupted (a KeyboardInterrupt)
+        With ``out_dir`` set, SIGINT (Ctrl-C) or SIGTERM stops the run after the current step, writes
+        ``out_dir/checkpoint.pt`` first, and raises this (``.step``, ``.checkpoint``); ``resume=True`` continues.
+
+    With ``out_dir`` set the run folder also gets ``config.json`` (the resolved config) and ``metrics.jsonl`` (one
+    line per step), see :mod:`artdeco_lite.runlog`.
     """
     if config.num_threads is None:
         return _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape)
@@ -219,39 +233,59 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
                                   out_dir / "checkpoint.pt")
 
     last = min(cfg.steps, stop_at) if stop_at is not None else cfg.steps
+    logger.info("training %r: steps %d-%d of %d%s", cfg.prompt, step + 1, last, cfg.steps,
+                f", run folder {out_dir}" if out_dir is not None else "")
     bar = tqdm(range(step, last), initial=step, total=cfg.steps, disable=not progress or not ctx.is_main, desc="SDS",
                leave=True)
     model.train()
-    preview = None
-    for s in bar:
-        t0 = time.perf_counter()
-        if sched.stage(s) == 1 and not cfg.one_stage:  # stage 1: the one simple shape
-            v, idx = simple, -1
-        else:
-            idx = int(torch.randint(train_set.shape[0], (), generator=gen))
-            v = train_set[idx:idx + 1]
-        v = v.to(device).contiguous(memory_format=layout)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
-            fields = model(v)
-        loss, info, rgb, op, m_hat = render_losses(fields.density.float(), fields.albedo.float(), fields.mask,
-                                                   coarse_target(v, fields.mask, cfg), guidance, cond, cfg, sched,
-                                                   s, gen)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        distributed.average_gradients(model, ctx)  # several processes: mean gradient over the ranks
-        opt.step()
-        distributed.average_scalars(info, ("loss", "sds", "reg", "grad_norm"), ctx)  # logged: the mean over ranks
-        info.update(shape=idx, time_s=time.perf_counter() - t0)
-        history.append(info)
-        bar.set_postfix(stage=info["stage"], sds=f"{info['sds']:.3g}", reg=f"{info['reg']:.3g}",
-                        lam=f"{info['lambda_reg']:.3g}", refresh=False)
-        preview = (rgb, op, m_hat, f"step {s + 1}/{cfg.steps} stage {info['stage']}  {cfg.prompt!r}")
-        if out_dir is not None and ctx.is_main and cfg.preview_every and (s + 1) % cfg.preview_every == 0:
-            save_preview(out_dir / f"preview_{s + 1:06d}.png", *preview)
-        if cfg.checkpoint_every and (s + 1) % cfg.checkpoint_every == 0 and s + 1 < last:
-            write_checkpoint(s + 1)
-    bar.close()
-    write_checkpoint(last)
+    preview, done = None, step
+    with contextlib.ExitStack() as stack:
+        # out_dir/config.json + metrics.jsonl (+ TensorBoard), from rank 0: artdeco_lite.runlog
+        log = RunLog(out_dir, dataclasses.asdict(cfg), history, cfg.tensorboard) \
+            if out_dir is not None and ctx.is_main else None
+        if log is not None:
+            stack.callback(log.close)
+        stop = stack.enter_context(stop_on_signals(enabled=out_dir is not None))  # Ctrl-C/SIGTERM: finish the step
+        for s in bar:
+            t0 = time.perf_counter()
+            if sched.stage(s) == 1 and not cfg.one_stage:  # stage 1: the one simple shape
+                v, idx = simple, -1
+            else:
+                idx = int(torch.randint(train_set.shape[0], (), generator=gen))
+                v = train_set[idx:idx + 1]
+            v = v.to(device).contiguous(memory_format=layout)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
+                fields = model(v)
+            loss, info, rgb, op, m_hat = render_losses(fields.density.float(), fields.albedo.float(), fields.mask,
+                                                       coarse_target(v, fields.mask, cfg), guidance, cond, cfg,
+                                                       sched, s, gen)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            distributed.average_gradients(model, ctx)  # several processes: mean gradient over the ranks
+            opt.step()
+            distributed.average_scalars(info, ("loss", "sds", "reg", "grad_norm"), ctx)  # logged: mean over ranks
+            info.update(shape=idx, time_s=time.perf_counter() - t0)
+            history.append(info)
+            done = s + 1
+            if log is not None:
+                log.log(info)
+            bar.set_postfix(stage=info["stage"], sds=f"{info['sds']:.3g}", reg=f"{info['reg']:.3g}",
+                            lam=f"{info['lambda_reg']:.3g}", refresh=False)
+            preview = (rgb, op, m_hat, f"step {s + 1}/{cfg.steps} stage {info['stage']}  {cfg.prompt!r}")
+            if out_dir is not None and ctx.is_main and cfg.preview_every and (s + 1) % cfg.preview_every == 0:
+                save_preview(out_dir / f"preview_{s + 1:06d}.png", *preview)
+            if ctx.active and out_dir is not None:  # a signal that reached one rank stops them all at this step
+                flag = {"stop": float(stop.requested)}
+                distributed.average_scalars(flag, ("stop",), ctx)
+                stop.signum = stop.signum or (signal.SIGTERM if flag["stop"] > 0 else None)
+            if stop.requested:
+                break
+            if cfg.checkpoint_every and (s + 1) % cfg.checkpoint_every == 0 and s + 1 < last:
+                write_checkpoint(s + 1)
+        bar.close()
+    write_checkpoint(done)
+    if stop.requested:  # after a whole step and its checkpoint: resume continues bit-identically
+        raise TrainingInterrupted(done, out_dir / "checkpoint.pt" if out_dir is not None else None, stop.signum)
     model.eval().to(memory_format=torch.contiguous_format)
     model.metadata.update(prompt=cfg.prompt, category=cfg.category_list[0], categories=list(cfg.category_list),
                           k=cfg.k, steps=last, seed=cfg.seed)

@@ -18,8 +18,8 @@ __all__ = ["TrainConfig", "MASK_TARGETS"]
 
 MASK_TARGETS = ("coarse", "structure_mask")
 # field types _check_types enforces where the default's type does not say it (defaults of None)
-_KINDS = {"num_threads": int, "bf16": bool, "out_dir": str, "categories": tuple, "betas": tuple}
-_OPTIONAL = ("num_threads", "bf16", "out_dir", "categories")  # None allowed
+_KINDS = {"num_threads": int, "bf16": bool, "out_dir": str, "categories": tuple, "betas": tuple, "tensorboard": bool}
+_OPTIONAL = ("num_threads", "bf16", "out_dir", "categories", "tensorboard")  # None allowed
 
 
 @dataclass
@@ -60,7 +60,9 @@ class TrainConfig:
     # on where the CPU has native bf16 (AVX512-BF16/AMX, see fastpath) or on CUDA; ~2x faster per step there
     preview_every: int = 0  # write out_dir/preview_XXXXXX.png every N steps (0: only at the end)
     checkpoint_every: int = 50  # write out_dir/checkpoint.pt every N steps (0: only at the end)
-    out_dir: str | None = None  # previews, checkpoint.pt, detailizer.pt; None: write nothing (no resume)
+    out_dir: str | None = None  # previews, checkpoint.pt, detailizer.pt, config.json, metrics.jsonl (runlog);
+    # None: write nothing (no resume, no log)
+    tensorboard: bool | None = None  # TensorBoard events in out_dir/tb: None = where `tensorboard` is installed
 
     def __post_init__(self) -> None:
         def bad(name, why):

@@ -31,9 +31,9 @@ class GainGaussian(GaussianGuidance):
         return self.gain * super().predict_noise(x_t, t, cond, c2w)
 
 
-def prior(size=16):
+def prior(size=16, cls=GainGaussian):
     mu = torch.stack([torch.full((size, size), 0.6), torch.full((size, size), -0.4), torch.full((size, size), -0.6)])
-    return GainGaussian({PROMPT: mu}, std=0.2, num_views=4)
+    return cls({PROMPT: mu}, std=0.2, num_views=4)
 
 
 def tiny(**kw):
@@ -198,3 +198,73 @@ def test_device_auto_resolves_to_what_torch_sees():
     assert cfg.torch_device == torch.device("cuda" if torch.cuda.is_available() else "cpu")
     det, hist = train_detailizer(tiny(steps=1, stage1_fraction=1.0, device="auto"), prior(), progress=False)
     assert next(det.parameters()).device.type == "cpu" and np.isfinite(hist[0]["loss"])  # returned on the CPU
+
+
+class SignalAt(GainGaussian):
+    """Sends this process ``signum`` during its ``at``-th noise prediction (as if the user pressed Ctrl-C)."""
+
+    def __init__(self, at, signum, *a, **kw):
+        super().__init__(*a, **kw)
+        self.calls, self.at, self.signum = 0, at, signum
+
+    def predict_noise(self, x_t, t, cond, c2w=None):
+        self.calls += 1
+        if self.calls == self.at:
+            import os
+
+            os.kill(os.getpid(), self.signum)
+        return super().predict_noise(x_t, t, cond, c2w)
+
+
+@pytest.mark.parametrize("signum", ["SIGTERM", "SIGINT"])
+def test_signal_checkpoints_after_the_step_and_resume_is_bit_identical(tmp_path, signum):
+    """SIGTERM / Ctrl-C mid-run: the step finishes, checkpoint.pt + metrics.jsonl hold it, resume = a straight run."""
+    import signal
+
+    from artdeco_lite.runlog import TrainingInterrupted, read_metrics
+
+    base = tiny(steps=6, stage1_fraction=0.5, checkpoint_every=0)
+    straight, hist_a = train_detailizer(dataclasses.replace(base, out_dir=str(tmp_path / "a")), prior(),
+                                        shapes=SHAPES, progress=False)
+    cfg_b = dataclasses.replace(base, out_dir=str(tmp_path / "b"))
+    handler = signal.getsignal(signal.SIGINT)
+    with pytest.raises(TrainingInterrupted) as stopped:
+        train_detailizer(cfg_b, prior(cls=lambda *a, **kw: SignalAt(3, getattr(signal, signum), *a, **kw)),
+                         shapes=SHAPES, progress=False)
+    assert signal.getsignal(signal.SIGINT) is handler  # handlers restored
+    done = stopped.value.step
+    assert 1 <= done < 6 and stopped.value.checkpoint == tmp_path / "b" / "checkpoint.pt"
+    assert torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["step"] == done
+    assert len(read_metrics(tmp_path / "b")) == done
+    with open(tmp_path / "b" / "metrics.jsonl", "a") as f:  # a step the checkpoint does not hold (killed later)
+        f.write('{"step": 99}\n')
+    resumed, hist_b = train_detailizer(cfg_b, prior(), shapes=SHAPES, progress=False, resume=True)
+    sa, sb = straight.state_dict(), resumed.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    strip = lambda h: [{k: v for k, v in d.items() if k != "time_s"} for d in h]  # noqa: E731
+    assert strip(read_metrics(tmp_path / "b")) == strip(hist_b) == strip(hist_a)  # the stray line is gone
+
+
+def test_run_folder_has_config_and_metrics(tmp_path):
+    from artdeco_lite.runlog import read_metrics
+
+    cfg = tiny(steps=3, out_dir=str(tmp_path))
+    _, hist = train_detailizer(cfg, prior(), shapes=SHAPES, progress=False)
+    import json
+
+    saved = json.loads((tmp_path / "config.json").read_text())
+    assert TrainConfig(**saved) == cfg  # the resolved config reads back as the same TrainConfig
+    rows = read_metrics(tmp_path)
+    assert [r["step"] for r in rows] == [0, 1, 2] and rows[-1]["loss"] == hist[-1]["loss"]
+    assert {"loss", "sds", "reg", "lambda_reg", "t_min", "t_max", "time_s"} <= rows[0].keys()
+
+
+def test_tensorboard_true_without_the_package_is_one_clear_error(tmp_path):
+    try:
+        import torch.utils.tensorboard  # noqa: F401
+        pytest.skip("tensorboard is installed here: the events are written to out_dir/tb")
+    except ImportError:
+        pass
+    with pytest.raises(ValueError, match="tensorboard package is not installed"):
+        train_detailizer(tiny(steps=1, out_dir=str(tmp_path), tensorboard=True), prior(), shapes=SHAPES,
+                         progress=False)

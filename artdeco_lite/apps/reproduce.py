@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import platform
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -31,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..checkpointing import atomic_savez, atomic_write_text, check_writable_dir
 from ..paths import data_path, output_dir
 
 __all__ = ["ReproduceConfig", "RUNS", "RESULTS_DIR", "run_reproduce", "evaluation_sets", "table_rows",
@@ -271,6 +273,10 @@ def run_reproduce(cfg: ReproduceConfig, guidance=None, guidance_1view=None, comm
     ``guidance`` / ``guidance_1view`` replace the prior files (tests: GaussianGuidance or an untrained prior).
     With ``cfg.only`` the named runs replace theirs in an existing ``reproduce.json`` in ``cfg.out``.
     """
+    out = Path(cfg.out)
+    old, views = _previous_result(out) if cfg.only else ({}, {})  # before any work: a corrupt file fails now
+    if write:
+        check_writable_dir(out, what="result folder")  # now, not after the jobs
     t_start, sets = time.time(), evaluation_sets(cfg)
     jobs = _jobs(cfg, sets, guidance, guidance_1view)  # a missing 1-view prior skips its row, others raise
     missing = lambda g: g is None or (isinstance(g, str) and not Path(g).is_file())  # noqa: E731
@@ -287,10 +293,7 @@ def run_reproduce(cfg: ReproduceConfig, guidance=None, guidance_1view=None, comm
         results[i] = r
         print(f"  {r['name']:12s} {r['wall_s']:6.0f} s  ({time.time() - t_start:.0f} s elapsed)", flush=True)
     ref = _reference(cfg, sets)
-    out = Path(cfg.out)
-    old = json.loads((out / "reproduce.json").read_text()) if cfg.only and (out / "reproduce.json").is_file() else {}
     runs = {n: e for n, e in old.get("runs", {}).items() if n not in skipped}
-    views = dict(np.load(out / "reproduce_views.npz")) if old and (out / "reproduce_views.npz").is_file() else {}
     for name, r in {**_merge(results), "toy_world_gt": ref}.items():
         runs[name] = _entry(r, ref["views"], cfg.seed)
         for s, vw in r["views"].items():  # first shape of each set as uint8 (4, H, W, 3), for pictures
@@ -301,12 +304,30 @@ def run_reproduce(cfg: ReproduceConfig, guidance=None, guidance_1view=None, comm
                "wall_s": time.time() - t_start, "started_utc": _utc(t_start), "finished_utc": _utc(),
                "machine": f"{platform.machine()} CPU, 1 torch thread per job, {cfg.jobs} job(s) in parallel, "
                           f"torch {torch.__version__}"}
-    if write:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "reproduce.json").write_text(json.dumps(payload, indent=1) + "\n")
-        (out / "reproduce.md").write_text(format_markdown(payload))
-        np.savez_compressed(out / "reproduce_views.npz", **views)  # notebook 07 draws them
+    if write:  # each file atomically (temporary file + os.replace): a killed run leaves the old result whole
+        atomic_savez(out / "reproduce_views.npz", **views)  # notebook 07 draws them
+        atomic_write_text(out / "reproduce.md", format_markdown(payload))
+        atomic_write_text(out / "reproduce.json", json.dumps(payload, indent=1) + "\n")  # last: the index
     return payload
+
+
+def _previous_result(out: Path) -> tuple[dict, dict]:
+    """(reproduce.json, reproduce_views.npz) of an earlier run in ``out`` for ``--only`` to merge into; ({}, {})
+    where there is none. A file that cannot be read is a ValueError naming it (raised before any job runs)."""
+    path, vpath = out / "reproduce.json", out / "reproduce_views.npz"
+    if not path.is_file():
+        return {}, {}
+    try:
+        old = json.loads(path.read_text())
+        if not isinstance(old, dict) or not isinstance(old.get("runs", {}), dict):
+            raise ValueError("not a reproduce result (no 'runs' table)")
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"cannot merge --only into {path}: {e}; move it away or run without --only") from None
+    try:
+        views = dict(np.load(vpath, allow_pickle=False)) if vpath.is_file() else {}
+    except Exception as e:  # truncated zip, ...
+        raise ValueError(f"cannot merge --only into {vpath}: {type(e).__name__}: {e}; move it away") from None
+    return old, views
 
 
 def _utc(t: float | None = None) -> str:

@@ -31,6 +31,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..checkpointing import atomic_torch_save  # never a partial file (temporary file + os.replace)
 from ..metrics import gaussian_blur
 from ..paths import data_path, missing_data_error
 from .shapes import CATEGORIES
@@ -108,14 +109,11 @@ def load_judge(path=None) -> JudgeNet:
 
 def save_judge(net: JudgeNet, path, meta: dict | None = None) -> Path:
     """Write weights (float16, to keep the file small) + config + label names."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
     sd = {k: v.half() if v.is_floating_point() else v for k, v in net.state_dict().items()}
     cfg = asdict(net.cfg)
     cfg["widths"] = list(cfg["widths"])
-    torch.save({"state_dict": sd, "config": cfg, "styles": list(JUDGE_CLASSES), "categories": list(CATEGORIES),
-                "meta": meta or {}}, p)
-    return p
+    return atomic_torch_save({"state_dict": sd, "config": cfg, "styles": list(JUDGE_CLASSES),
+                              "categories": list(CATEGORIES), "meta": meta or {}}, path)
 
 
 def prepare_images(images, size: int = 32) -> torch.Tensor:

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..checkpointing import atomic_savez  # never a partial file (temporary file + os.replace)
 from ..cameras import sample_camera_group
 from ..render import render
 from .shapes import CATEGORIES
@@ -180,12 +181,9 @@ def make_toy_world(cfg: ToyWorldConfig = ToyWorldConfig(), progress: bool = Fals
 
 def save_toy_world(world: ToyWorld, path) -> Path:
     """Write ``world`` to an ``.npz`` file (coarse grids bit-packed). Returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **{n: getattr(world, n) for n in _ARRAYS},
+    return atomic_savez(path, **{n: getattr(world, n) for n in _ARRAYS},
                         coarse=np.packbits(world.coarse.reshape(len(world), -1), axis=1),
                         k=np.int64(world.coarse.shape[-1]), meta=json.dumps(world.meta))
-    return path
 
 
 def load_toy_world(path=DEFAULT_DIR, split: str = "train") -> ToyWorld:
