@@ -31,7 +31,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .checkpointing import atomic_torch_save
-from .voxels import DILATE_MODES, structure_mask_t, validate_voxels
+from .voxels import DILATE_MODES, MAX_K, check_grid_size, structure_mask_t, validate_voxels
 
 __all__ = ["UpsampleCNN", "DetailizerConfig", "DetailizerOutput", "Detailizer", "receptive_field_of"]
 
@@ -166,8 +166,8 @@ class Detailizer(nn.Module):
 
     # ------------------------------------------------------------------ inference path (editor, demo)
     @torch.inference_mode()
-    def detailize(self, voxels, fast: bool | None = None, crop: bool = True,
-                  sparse: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def detailize(self, voxels, fast: bool | None = None, crop: bool = True, sparse: bool | None = None,
+                  max_k: int | None = MAX_K) -> tuple[np.ndarray, np.ndarray]:
         """Detailize one coarse grid.
 
         Parameters
@@ -182,6 +182,9 @@ class Detailizer(nn.Module):
             Evaluate the four fine layers only where the mask's outputs depend on them (exact inside the mask).
             None: where it pays (see :func:`artdeco_lite.fast.fastpath.run_detailizer`). ``fast=False, crop=False,
             sparse=False`` is the naive dense fp32 forward.
+        max_k : int or None
+            Refuse grids larger than ``max_k``^3 (default :data:`artdeco_lite.voxels.MAX_K` = 64: output 256^3)
+            before any work; None: no limit (a GPU with memory to spare).
 
         Returns
         -------
@@ -196,6 +199,7 @@ class Detailizer(nn.Module):
         from .fast import fastpath  # local import: fastpath imports this module's names
 
         device = next(self.parameters()).device
+        check_grid_size(np.shape(voxels), max_k=max_k)  # before validate_voxels copies a huge array
         v = torch.from_numpy(validate_voxels(voxels).astype(np.float32))[None, None].to(device)
         was_training = self.training
         if was_training:  # (the shipped detailizers load in eval mode: no mode flip shared between threads)

@@ -5,16 +5,18 @@ the comment says so.
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 import torch
 
 from .losses import SDS_FORMS, WEIGHTINGS
 from .voxels import DILATE_MODES
 
-__all__ = ["TrainConfig", "MASK_TARGETS"]
+__all__ = ["TrainConfig", "MASK_TARGETS", "PRESETS_DIR", "preset_names", "load_config"]
 
 MASK_TARGETS = ("coarse", "structure_mask")
 # field types _check_types enforces where the default's type does not say it (defaults of None)
@@ -162,3 +164,36 @@ class TrainConfig:
     @property
     def category_list(self) -> tuple[str, ...]:
         return self.categories if self.categories is not None else (self.category,)
+
+
+# ----------------------------------------------------------------------------------------- config files and presets
+PRESETS_DIR = Path(__file__).resolve().parent / "configs"  # named presets shipped with the package: <name>.json
+
+
+def preset_names() -> list[str]:
+    """The shipped presets: ``toy`` (how data/checkpoints were trained) and ``paper`` (the official recipe)."""
+    return sorted(p.stem for p in PRESETS_DIR.glob("*.json"))
+
+
+def load_config(name_or_path) -> dict:
+    """A preset name (:func:`preset_names`) or a JSON file of TrainConfig fields -> ``{field: value}``.
+
+    The file is one JSON object; keys starting with ``_`` are comments. A run folder's ``config.json`` (written by
+    every run, :mod:`artdeco_lite.runlog`) is such a file. ``TrainConfig(**{**load_config("toy"), "steps": 50})``
+    applies overrides on top. Unknown fields and unreadable files are one-line ValueErrors naming the file.
+    """
+    s = os.fspath(name_or_path)
+    p = PRESETS_DIR / f"{s}.json" if s in preset_names() else Path(s).expanduser()
+    if not p.is_file():
+        raise FileNotFoundError(f"config {s!r} not found: give a JSON file or a preset name ({', '.join(preset_names())})")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"{p} is not a readable JSON config ({type(e).__name__}: {e})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{p} must hold one JSON object of TrainConfig fields; got {type(data).__name__}")
+    known = {f.name for f in fields(TrainConfig)}
+    unknown = sorted(k for k in data if not k.startswith("_") and k not in known)
+    if unknown:
+        raise ValueError(f"{p}: unknown TrainConfig field(s) {unknown}")
+    return {k: v for k, v in data.items() if not k.startswith("_")}

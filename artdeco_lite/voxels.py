@@ -24,6 +24,9 @@ DilateMode = Literal["coarse", "fine", "none"]
 DILATE_MODES = ("coarse", "fine", "none")
 
 __all__ = [
+    "MAX_K",
+    "check_grid_size",
+    "load_voxels",
     "validate_voxels",
     "voxel_centers",
     "dilate",
@@ -82,6 +85,54 @@ def validate_voxels(v, name: str = "voxels", allow_empty: bool = False) -> np.nd
     if not allow_empty and not a.any():
         raise ValueError(f"{name} is empty (no occupied voxel); nothing to detailize")
     return a
+
+
+MAX_K = 64  # largest coarse grid load_voxels / Detailizer.detailize accept by default: output (4k)^3 = 256^3 at
+# k = 64 (~67 M voxels, ~1 GB of float32 fields); the paper uses k = 32
+
+
+def check_grid_size(shape, name: str = "voxels", max_k: int | None = MAX_K) -> None:
+    """Refuse a grid larger than ``max_k``^3 from its shape alone (before any data is read or copied)."""
+    if max_k is None:
+        return
+    shape = tuple(int(n) for n in shape)
+    if (len(shape) == 3 and max(shape) > max_k) or int(np.prod(shape, dtype=np.float64)) > max_k ** 3:
+        k = max(shape) if shape else 0
+        raise ValueError(f"{name} is {'x'.join(map(str, shape))} ({k}^3 grid); the output would be {4 * k}^3 (too "
+                         f"large for a CPU): use k <= {max_k} (e.g. artdeco_lite.voxels.downsample_max)")
+
+
+def load_voxels(path, max_k: int | None = MAX_K) -> np.ndarray:
+    """Read a (k, k, k) 0/1 or bool grid from a ``.npy`` file (no pickles) and validate it -> bool (k, k, k).
+
+    The size is checked from the file's header before the data is read, so a 1024^3 file is refused without
+    reading its 1 GB. Every failure is a one-line ValueError / FileNotFoundError naming the file.
+    """
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"input file not found: {path}")
+    try:
+        with open(path, "rb") as f:
+            if f.read(2) == b"PK":
+                raise ValueError(f"{path} holds several arrays (.npz); save one (k, k, k) grid with np.save")
+            f.seek(0)
+            version = np.lib.format.read_magic(f)
+            read_header = {(1, 0): np.lib.format.read_array_header_1_0,
+                           (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+            shape = read_header(f)[0] if read_header is not None else None  # header only: no data read yet
+        if shape is not None:
+            check_grid_size(shape, str(path), max_k)
+        a = np.load(path, allow_pickle=False)
+    except ValueError as e:
+        if str(e).startswith(str(path)):
+            raise
+        raise ValueError(f"{path} is not a readable .npy array ({type(e).__name__}: {e})") from None
+    except Exception as e:  # pickled object arrays, corrupt headers, truncated data, ...
+        raise ValueError(f"{path} is not a readable .npy array ({type(e).__name__}: {e})") from None
+    check_grid_size(a.shape, str(path), max_k)  # a header version read_header does not know
+    return validate_voxels(a, name=str(path))
 
 
 def _check_factor(factor: int) -> int:

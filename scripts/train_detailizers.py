@@ -27,6 +27,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))  # run from a checkout without installing
 
+from artdeco_lite.train_config import load_config  # noqa: E402
+
 # name -> prompt; the categories come from the prompt (artdeco_lite.toy.text.prompt_categories: furniture = chair + table)
 SHIPPED = {
     "chair_wooden": "a wooden chair",
@@ -36,13 +38,11 @@ SHIPPED = {
 }
 OPTIONAL = {"cake_striped": "a striped cake"}  # trained with --all or --only cake_striped
 ALL = {**SHIPPED, **OPTIONAL}
-# TrainConfig fields the shipped set changes from the defaults (CLI `--set`; each checkpoint's config records them),
-# from a quality check at 400 steps (data/README.md, "Detailizers"): with the official CFG 50 the toy prior's
-# denoised targets over-saturate (x0_hat in [-11, 6] instead of [-1, 1]) and the chair turned black; with the
-# paper's one-coarse-voxel mask dilation the density filled the whole dilated mask (legs merged into blocks) once
-# lambda_reg reached 10; at lr 1e-3 brick buildings and striped cakes collapsed to black; at lambda_reg 10 (x 1) SDS
-# erased the thin golden animal. CFG 7.5, the official stage-2 mask ("none"), lr 3e-4 and lambda_reg x 10 fix these.
-TRAIN_SET = {"guidance_scale": 7.5, "mask_dilate": "none", "lr": 3e-4, "lambda_reg_scale": 10.0}
+# The shipped recipe is the `toy` preset (artdeco_lite/configs/toy.json, `train --config toy`): the TrainConfig
+# fields the shipped set changes from the defaults and why (CFG 7.5, mask_dilate "none", lr 3e-4, lambda_reg x 10;
+# the quality check is in data/README.md, "Detailizers"); each checkpoint's config records them.
+PRESET = "toy"
+TRAIN_SET = load_config(PRESET)
 EVAL_SHAPES = 10  # test shapes per detailizer (the paper evaluates 10 per category), split over its categories
 
 
@@ -53,9 +53,8 @@ def single_thread_env() -> dict:
 
 
 def set_args(args) -> list[str]:
-    """``--set`` pairs for the CLI: TRAIN_SET first, then the command line's own (the CLI lets later ones win)."""
-    pairs = [f"{key}={json.dumps(value)}" for key, value in TRAIN_SET.items()] + list(args.set or ())
-    return [a for pair in pairs for a in ("--set", pair)]
+    """CLI arguments: the preset first, then the command line's own ``--set`` pairs (they override it)."""
+    return ["--config", PRESET] + [a for pair in args.set or () for a in ("--set", pair)]
 
 
 # --------------------------------------------------------------------------- one run (in its own subprocess)
@@ -111,7 +110,8 @@ def worker(args) -> int:
     torch.set_num_threads(1)
     name, out_dir, run_dir = args.worker, Path(args.out_dir), Path(args.run_root) / args.worker
     path = out_dir / f"{name}.pt"
-    cmd = ["train", "--prompt", ALL[name], "--seed", str(args.seed), "--out", str(path), "--run-dir", str(run_dir)]
+    cmd = ["train", "--prompt", ALL[name], "--seed", str(args.seed), "--out", str(path), "--run-dir", str(run_dir),
+           "--overwrite"]  # retraining replaces the earlier run
     cmd += ["--steps", str(args.steps)] if args.steps is not None else []
     cmd += ["--prior", args.prior] if args.prior else []
     cmd += set_args(args)
@@ -209,7 +209,7 @@ def main(argv=None) -> int:
     ap.add_argument("--untrained-prior", action="store_true",
                     help="use a random toy prior (testing the script without data/toy_prior/toy_prior.pt)")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                    help=f"override a TrainConfig field (repeatable; the shipped set uses {TRAIN_SET})")
+                    help=f"override a TrainConfig field on top of the {PRESET!r} preset (repeatable)")
     ap.add_argument("--summary", action="store_true", help="only print the table of the existing <name>.json")
     ap.add_argument("--worker", choices=sorted(ALL), help=argparse.SUPPRESS)
     ap.add_argument("--command-line", default="", help=argparse.SUPPRESS)

@@ -131,6 +131,24 @@ def test_export_writes_a_glb_mesh(editor):
     assert np.all(np.abs(mesh.vertices) <= 1.0 + 1e-6)
 
 
+def test_export_errors_show_and_sessions_never_overwrite(tmp_path):
+    """An unwritable folder is shown in the status (not only ValueErrors); a new editor session continues the
+    file numbers of an earlier one instead of overwriting editor_<cat>_k<k>_001.glb."""
+    torch.manual_seed(0)
+    make = lambda out: VoxelEditor(detailizer=Detailizer(width=2, density_bias=40.0).eval(), category="chair",  # noqa: E731
+                                   k=16, out_dir=out, view_size=(96, 80))
+    first = make(tmp_path)
+    first.export_button.click()
+    second = make(tmp_path)  # a new session, same folder
+    second.export_button.click()
+    assert first.last_export.name == "editor_chair_k16_001.glb" and second.last_export.name == "editor_chair_k16_002.glb"
+    assert first.last_export.stat().st_size > 0
+    (tmp_path / "a_file").write_text("x")
+    blocked = make(tmp_path / "a_file" / "sub")  # its folder cannot be created
+    blocked.export_button.click()
+    assert blocked.last_export is None and "color:#b00" in blocked.status.value and "Error" in blocked.status.value
+
+
 def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="k must be 16 or 32"):
         VoxelEditor(k=20)

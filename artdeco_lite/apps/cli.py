@@ -1,23 +1,30 @@
 """Command line: ``python -m artdeco_lite {list, info, detailize, train, evaluate, demo, reproduce}``.
 
-Any bad input (wrong shape, non-binary or empty grid, NaN, unknown detailizer, unknown prompt word, missing
-file, bad suffix, bad option) prints exactly one line ``error: ...`` on stderr and exits with code 2; output
-files are written atomically, so a failed command leaves no partial file.
+Any bad input (wrong shape, non-binary or empty grid, NaN, too large a grid, unknown detailizer, unknown prompt
+word, missing or unreadable file, bad suffix, bad option or ``--set`` value, unwritable output) prints exactly one
+line ``error: ...`` on stderr and exits with code 2, before any slow work; output files are written atomically, so
+a failed command leaves no partial file.
+
+``train`` always has a run folder (``--run-dir``, default ``outputs/runs/<prompt>``) with the resumable
+``checkpoint.pt``, ``config.json`` and ``metrics.jsonl``; Ctrl-C / SIGTERM checkpoint after the current step (exit
+128 + signal) and ``train --resume RUN_DIR`` continues bit-identically; a folder holding an earlier run's
+checkpoint is refused unless ``--overwrite``. The library logs through ``logging``; the CLI shows INFO on stderr.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import logging
+import os
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 __all__ = ["main", "build_parser"]
 
 EXIT_BAD_INPUT = 2
-MAX_K = 64  # largest coarse grid `detailize` accepts (output (4k)^3; the paper uses k = 32)
+from ..voxels import MAX_K  # largest coarse grid `detailize` accepts (output (4k)^3; the paper uses k = 32)
 
 
 class UsageError(ValueError):
@@ -41,7 +48,11 @@ def cmd_list(args) -> int:
     if not names:
         print(f"no detailizer shipped in {CHECKPOINT_DIR} (train one: python -m artdeco_lite train --prompt ...)")
     for n in names:
-        meta = detailizer_info(n)
+        try:
+            meta = detailizer_info(n)
+        except ValueError as e:  # one unreadable file must not hide the others: say so and go on
+            print(f"warning: skipped {n}: {_one_line(e)}", file=sys.stderr)
+            continue
         print(f"{n:24s} category={meta.get('category', '?'):9s} steps={meta.get('steps', '?')}  "
               f"prompt={meta.get('prompt', '?')!r}")
     return 0
@@ -54,32 +65,14 @@ def cmd_info(args) -> int:
     return 0
 
 
-def load_voxels_npy(path) -> np.ndarray:
-    """Read a (k, k, k) 0/1 or bool grid from a .npy file (no pickles) and validate it -> bool (k, k, k)."""
-    from ..voxels import validate_voxels
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"input file not found: {path}")
-    try:
-        a = np.load(path, allow_pickle=False)
-    except Exception as e:  # pickled object arrays, corrupt headers, ...
-        raise ValueError(f"{path} is not a readable .npy array ({type(e).__name__}: {e})") from None
-    if not isinstance(a, np.ndarray):
-        raise ValueError(f"{path} holds several arrays (.npz); save one (k, k, k) grid with np.save")
-    return validate_voxels(a, name=str(path))
-
-
 def cmd_detailize(args) -> int:
     from ..api import load_detailizer
     from ..export import check_mesh_suffix, export_mesh
+    from ..voxels import load_voxels
 
     check_mesh_suffix(args.out)  # before any work: a bad suffix must not cost a forward pass
-    v = load_voxels_npy(args.input)
+    v = load_voxels(args.input, max_k=MAX_K)  # the size is checked from the header, before the data is read
     k = v.shape[0]
-    if k > MAX_K:
-        raise ValueError(f"input grid is {k}^3; the output would be {4 * k}^3 (too large for a CPU): use k <= {MAX_K} "
-                         "(e.g. artdeco_lite.voxels.downsample_max)")
     det = load_detailizer(args.detailizer)
     trained_k = det.metadata.get("k")
     if trained_k is not None and int(trained_k) != k:
@@ -96,45 +89,134 @@ def cmd_detailize(args) -> int:
 
 
 def cmd_train(args) -> int:
-    import dataclasses
-
-    from ..toy.text import prompt_categories  # the toy vocabulary: ValueError on an unknown word
-
-    cats = prompt_categories(args.prompt)  # before any slow work; "furniture" -> ("chair", "table")
+    """Train (or, with ``--resume RUN_DIR``, continue) a detailizer; see ``train --help`` and README "bad input"."""
+    from ..checkpointing import check_writable_dir, check_writable_file
     from ..toy.toy_prior import load_toy_prior
-    from ..toy.training import train_detailizer
-    from ..train import TrainConfig
+    from ..train_config import TrainConfig
 
-    out = Path(args.out) if args.out else Path("outputs") / "checkpoints" / f"{_slug(args.prompt)}.pt"
+    run_dir, cfg, out, prior = (_resumed_run if args.resume else _new_run)(args, TrainConfig)
+    check_writable_file(out, what="--out checkpoint")  # before minutes of training, not after
+    check_writable_dir(run_dir, what="run folder")
+    guidance = load_toy_prior(prior)  # FileNotFoundError / ValueError (exit 2) if it is missing or unreadable
+    main_rank = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 writes (artdeco_lite.distributed)
+    if not args.resume:
+        _claim_run_dir(run_dir, args.overwrite, clear=main_rank)  # every rank checks: all refuse, or none
+        if main_rank:
+            from ..checkpointing import atomic_write_text
+
+            atomic_write_text(run_dir / RUN_FILE, json.dumps({"out": str(out), "prior": prior}, indent=1) + "\n")
+    return _train_and_save(cfg, guidance, out, run_dir, resume=bool(args.resume), main_rank=main_rank)
+
+
+RUN_FILE = "cli.json"  # in the run folder: --out and --prior of the run, for `train --resume RUN_DIR`
+_RUN_OUTPUTS = ("checkpoint.pt", "detailizer.pt")  # a run folder holding one of these is not reused silently
+
+
+def _new_run(args, TrainConfig):
+    """(run folder, TrainConfig, --out path, prior) of a new run: preset/file < flags < --set."""
+    from ..paths import output_dir
+    from ..toy.text import prompt_categories  # the toy vocabulary: ValueError on an unknown word
+    from ..train_config import load_config
+
+    kwargs = load_config(args.config) if args.config else {}
+    kwargs.pop("out_dir", None)  # a run folder's config.json names its old folder: the folder is --run-dir's
+    prompt = args.prompt if args.prompt is not None else kwargs.get("prompt")
+    if prompt is None:
+        raise UsageError("train needs --prompt (or a --config file that sets prompt), or --resume RUN_DIR")
+    cats = prompt_categories(prompt)  # before any slow work; "furniture" -> ("chair", "table")
+    kwargs["prompt"] = prompt
+    if args.category is not None:
+        kwargs.update(category=args.category, categories=None)
+    elif args.prompt is not None or not ({"category", "categories"} & kwargs.keys()):  # from the prompt
+        kwargs.update(category=cats[0], categories=None if len(cats) == 1 else list(cats))
+    for key in ("steps", "seed"):
+        if getattr(args, key) is not None:
+            kwargs[key] = getattr(args, key)
+    kwargs.update(_config_overrides(args.set, TrainConfig))
+    run_dir = Path(args.run_dir) if args.run_dir else output_dir() / "runs" / _slug(prompt)
+    kwargs["out_dir"] = str(run_dir)
+    cfg = TrainConfig(**kwargs)  # ValueError on a bad category / step count / override value
+    out = Path(args.out) if args.out else _default_out(prompt)
     if out.suffix != ".pt":
         raise UsageError(f"--out must end in .pt; got {out}")
-    kwargs = {"prompt": args.prompt, "seed": args.seed, "out_dir": args.run_dir}
-    if args.category is not None:
-        kwargs["category"] = args.category
-    elif len(cats) == 1:
-        kwargs["category"] = cats[0]
-    else:
-        kwargs["categories"] = cats
-    if args.steps is not None:
-        kwargs["steps"] = args.steps
-    kwargs.update(_config_overrides(args.set, TrainConfig))
-    cfg = TrainConfig(**kwargs)  # ValueError on a bad category / step count / override value
-    guidance = load_toy_prior(args.prior)  # FileNotFoundError (exit 2) if it is missing
-    from ..distributed import is_main_process, shutdown
+    return run_dir, cfg, out, args.prior
+
+
+def _resumed_run(args, TrainConfig):
+    """(run folder, TrainConfig, --out path, prior) of ``--resume RUN_DIR``: the run's own saved config."""
+    from ..runlog import CONFIG_FILE
+
+    run_dir = Path(args.resume)
+    given = [f for f, v in (("--prompt", args.prompt), ("--config", args.config), ("--category", args.category),
+                            ("--steps", args.steps), ("--seed", args.seed), ("--set", args.set),
+                            ("--run-dir", args.run_dir)) if v]
+    if given:
+        raise UsageError(f"--resume continues the run with its saved config; drop {', '.join(given)} "
+                         "(only --out and --prior may be given)")
+    if not (run_dir / "checkpoint.pt").is_file():
+        raise FileNotFoundError(f"nothing to resume in {run_dir}: it holds no checkpoint.pt")
+    try:
+        saved = json.loads((run_dir / CONFIG_FILE).read_text())
+        extra = json.loads((run_dir / RUN_FILE).read_text()) if (run_dir / RUN_FILE).is_file() else {}
+    except (OSError, ValueError) as e:
+        raise ValueError(f"cannot resume {run_dir}: its {CONFIG_FILE} / {RUN_FILE} is unreadable ({e})") from None
+    cfg = TrainConfig(**{**saved, "out_dir": str(run_dir)})
+    out = Path(args.out or extra.get("out") or _default_out(cfg.prompt))
+    return run_dir, cfg, out, args.prior or extra.get("prior")
+
+
+def _default_out(prompt: str) -> Path:
+    from ..paths import output_dir
+
+    return output_dir() / "checkpoints" / f"{_slug(prompt)}.pt"
+
+
+def _claim_run_dir(run_dir: Path, overwrite: bool, clear: bool = True) -> None:
+    """Refuse a run folder that holds an earlier run's checkpoint, unless ``--overwrite`` (then, with ``clear``,
+    delete it)."""
+    held = [run_dir / n for n in _RUN_OUTPUTS if (run_dir / n).is_file()]
+    if held and not overwrite:
+        raise UsageError(f"run folder {run_dir} already holds {held[0].name}: continue it with --resume {run_dir}, "
+                         "start again in it with --overwrite, or pick another --run-dir")
+    for p in held if clear else ():
+        p.unlink(missing_ok=True)
+
+
+def _train_and_save(cfg, guidance, out: Path, run_dir: Path, resume: bool, main_rank: bool = True) -> int:
+    import dataclasses
+
+    from ..distributed import shutdown
+    from ..runlog import TrainingInterrupted
+    from ..toy.training import train_detailizer
 
     t0 = time.perf_counter()
     try:  # under torchrun every rank trains (artdeco_lite.distributed); rank 0 writes
-        det = train_detailizer(cfg, guidance).detailizer
+        det = train_detailizer(cfg, guidance, resume=resume).detailizer
+    except TrainingInterrupted as e:
+        if main_rank:
+            print(f"stopped after step {e.step} of {cfg.steps}; checkpoint in {run_dir}. Continue with: "
+                  f"python -m artdeco_lite train --resume {run_dir}", file=sys.stderr)
+        return 128 + e.signum  # the shell's convention for "killed by signal N"
     finally:
-        main_rank = is_main_process()
         shutdown()
     wall = time.perf_counter() - t0
     if not main_rank:
         return 0
-    out.parent.mkdir(parents=True, exist_ok=True)
-    det.save(out, wall_time_s=round(wall, 1), config=dataclasses.asdict(cfg))  # + the trainer's metadata
-    print(f"wrote {out} ({cfg.steps} steps in {wall:.0f} s); use it with --detailizer {out}, or copy it to "
-          f"data/checkpoints/ to list it")
+    meta = dict(wall_time_s=round(wall, 1), config=dataclasses.asdict(cfg))  # + the trainer's metadata
+    try:
+        det.save(out, **meta)
+    except OSError as e:  # checked before training, yet it failed now: keep the weights somewhere safe
+        safe = run_dir / "detailizer.pt"
+        try:
+            det.save(safe, **meta)
+        except OSError:
+            import tempfile
+
+            safe = Path(tempfile.gettempdir()) / f"artdeco_{_slug(cfg.prompt)}_{os.getpid()}.pt"
+            det.save(safe, **meta)
+        raise OSError(f"could not write {out} ({e.strerror or e}); the trained weights are safe in {safe}") from None
+    print(f"wrote {out} ({cfg.steps} steps in {wall:.0f} s; run folder {run_dir}); use it with --detailizer {out}, "
+          f"or copy it to data/checkpoints/ to list it")
     return 0
 
 
@@ -205,6 +287,10 @@ def cmd_reproduce(args) -> int:
                             ("prior", args.prior)) if v is not None}
     train_set = {**SHIPPED_TRAIN_SET, **_config_overrides(args.set, TrainConfig)}
     TrainConfig(**train_set)  # a bad value fails here, before any work
+    if args.prior is not None and Path(args.prior).is_file():
+        from ..toy.toy_prior import load_toy_prior
+
+        load_toy_prior(args.prior)  # an unreadable prior: one error line now, not a traceback from a worker
     cfg = (ReproduceConfig.quick if args.quick else ReproduceConfig)(only=only, jobs=args.jobs, train_set=train_set,
                                                                      **kw)
     command = "python -m artdeco_lite reproduce" + "".join(
@@ -221,6 +307,7 @@ def cmd_reproduce(args) -> int:
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     from ..export import EXPORT_THRESHOLD
+    from ..train_config import preset_names
 
     p = _Parser(prog="python -m artdeco_lite", description="ART-DECO-lite: text-guided 3D detailizers on a CPU.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -243,15 +330,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_detailize)
 
     s = sub.add_parser("train", help="train a detailizer for a prompt with SDS and the toy prior")
-    s.add_argument("--prompt", required=True, help='e.g. "a wooden chair" (toy vocabulary)')
+    s.add_argument("--prompt", default=None, help='e.g. "a wooden chair" (toy vocabulary; required unless --config '
+                   "sets it or --resume)")
+    s.add_argument("--config", default=None, metavar="FILE|PRESET",
+                   help=f"TrainConfig fields from a JSON file (e.g. a run folder's config.json) or a preset: "
+                        f"{', '.join(preset_names())} (toy = how the shipped detailizers were trained). Flags and "
+                        "--set override it")
     s.add_argument("--category", default=None, help="coarse training shapes (default: the prompt's category)")
-    s.add_argument("--steps", type=int, default=None, help="SDS steps (default: the trainer's)")
+    s.add_argument("--steps", type=int, default=None, help="SDS steps (default: the config's or the trainer's)")
     s.add_argument("--out", default=None, help="checkpoint path (default outputs/checkpoints/<prompt>.pt)")
-    s.add_argument("--seed", type=int, default=0, help="seed (same seed, same result)")
-    s.add_argument("--run-dir", default=None, help="folder for previews and the resumable checkpoint.pt")
+    s.add_argument("--seed", type=int, default=None, help="seed (default 0; same seed, same result)")
+    s.add_argument("--run-dir", default=None, help="run folder: checkpoint.pt (resumable), config.json, metrics.jsonl, "
+                   "previews (default outputs/runs/<prompt>)")
+    s.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue an interrupted run from its "
+                   "checkpoint (bit-identical at the same thread count), with its saved config")
+    s.add_argument("--overwrite", action="store_true", help="reuse a run folder that holds an earlier checkpoint")
     s.add_argument("--prior", default=None, help="toy prior file (default: the shipped data/toy_prior/toy_prior.pt)")
     s.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                   help="override a TrainConfig field, e.g. --set guidance_scale=7.5 (repeatable)")
+                   help="override a TrainConfig field, e.g. --set guidance_scale=7.5 (repeatable; JSON values)")
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser("evaluate", help="Strict/Loose-IoU, style score and speed on the test split")
@@ -281,12 +377,42 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _show_library_logs() -> None:
+    """The library logs through ``logging`` (never print); the CLI shows INFO on stdout with its other output and
+    warnings on stderr (installed once per process)."""
+    log = logging.getLogger("artdeco_lite")
+    if any(getattr(h, "_artdeco_cli", False) for h in log.handlers):
+        return
+    for stream, keep in ((sys.stdout, lambda r: r.levelno < logging.WARNING),
+                         (sys.stderr, lambda r: r.levelno >= logging.WARNING)):
+        h = _StreamHandler(stream)
+        h.setFormatter(logging.Formatter("%(message)s"))
+        h.addFilter(keep)
+        h._artdeco_cli = True
+        log.addHandler(h)
+    log.setLevel(logging.INFO)
+    log.propagate = False
+
+
+class _StreamHandler(logging.StreamHandler):
+    """A StreamHandler that looks up sys.stdout / sys.stderr at each record (pytest and notebooks swap them)."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._name = "stdout" if stream is sys.stdout else "stderr"
+
+    def emit(self, record):
+        self.stream = getattr(sys, self._name)
+        super().emit(record)
+
+
 def main(argv=None) -> int:
     """Entry point; returns the exit code (0 ok, 2 bad input)."""
+    _show_library_logs()
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
-    except (ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as e:
+    except (ValueError, OSError) as e:  # OSError: missing / unwritable / not-a-folder paths (they name the path)
         print(f"error: {_one_line(e)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except ImportError as e:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import os
 import platform
@@ -38,6 +39,7 @@ from ..paths import data_path, output_dir
 __all__ = ["ReproduceConfig", "RUNS", "RESULTS_DIR", "run_reproduce", "evaluation_sets", "table_rows",
            "format_markdown", "COLUMNS"]
 
+logger = logging.getLogger(__name__)
 PRIOR_DIR, RESULTS_DIR = data_path("toy_prior"), data_path("results")  # artdeco_lite.paths
 RUNS = {  # name -> (what it tests, TrainConfig overrides); "baseline" is the per-shape optimisation
     "ours": ("two-stage, multi-view prior, lambda_reg 1e4 -> 10 (= Table 2 row 10^4)", {}),
@@ -285,13 +287,13 @@ def run_reproduce(cfg: ReproduceConfig, guidance=None, guidance_1view=None, comm
     skipped = {j["name"]: f"skipped: no single-view prior ({j['guidance']})" for j in jobs if missing(j["guidance"])}
     jobs = [j for j in jobs if j["name"] not in skipped]
     for why in skipped.values():
-        print(why, flush=True)
-    print(f"reproduce: {len(jobs)} jobs ({cfg.steps} steps per training run, baseline {cfg.baseline_steps} steps "
-          f"per shape), {cfg.jobs} worker(s)", flush=True)
+        logger.info(why)
+    logger.info(f"reproduce: {len(jobs)} jobs ({cfg.steps} steps per training run, baseline {cfg.baseline_steps} steps "
+          f"per shape), {cfg.jobs} worker(s)")
     results = [None] * len(jobs)
     for i, r in _execute(jobs, cfg.jobs):
         results[i] = r
-        print(f"  {r['name']:12s} {r['wall_s']:6.0f} s  ({time.time() - t_start:.0f} s elapsed)", flush=True)
+        logger.info(f"  {r['name']:12s} {r['wall_s']:6.0f} s  ({time.time() - t_start:.0f} s elapsed)")
     ref = _reference(cfg, sets)
     runs = {n: e for n, e in old.get("runs", {}).items() if n not in skipped}
     for name, r in {**_merge(results), "toy_world_gt": ref}.items():

@@ -6,6 +6,7 @@ Used by the demo, the CLI's ``evaluate``, ``reproduce``, the training scripts an
 """
 from __future__ import annotations
 
+import logging
 import math
 import time
 
@@ -21,9 +22,13 @@ __all__ = ["test_shapes", "render_views", "render_coarse", "judge_missing", "eva
 TRUTH_SEEDS = (0, 1)  # texture phases of the toy world's truth the detail figures are relative to (mean figures)
 
 
+logger = logging.getLogger(__name__)
+
+
 def say(cfg, msg: str) -> None:
-    """Print ``msg`` and remember it in ``cfg.messages`` (DemoConfig), when a cfg is given."""
-    print(msg, flush=True)
+    """Log ``msg`` (INFO: the CLI prints it, a notebook shows it once logging is configured) and remember it in
+    ``cfg.messages`` (DemoConfig), when a cfg is given."""
+    logger.info(msg)
     if cfg is not None:
         cfg.messages.append(msg)
 

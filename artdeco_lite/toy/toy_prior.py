@@ -327,9 +327,18 @@ def load_toy_prior(path=None) -> ToyMVDiffusion:
     path = Path(path) if path is not None else DEFAULT_PRIOR_PATH
     if not path.is_file():
         raise FileNotFoundError(f"no toy prior at {path}; {hint}")
-    model = ToyMVDiffusion.load(path).eval()
+    try:
+        model = ToyMVDiffusion.load(path).eval()
+    except ValueError:
+        raise
+    except Exception as e:  # truncated / foreign file: torch raises RuntimeError, UnpicklingError, KeyError, ...
+        raise ValueError(f"{path} is not a readable toy prior ({type(e).__name__}: {_first_line(e)})") from None
     model.requires_grad_(False)
     return model
+
+
+def _first_line(e: Exception) -> str:
+    return (str(e).strip().splitlines() or [""])[0][:200]
 
 
 def sample_checksum(model: Guidance, n_steps: int = 10, seed: int = 0) -> dict:

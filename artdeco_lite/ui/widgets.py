@@ -15,6 +15,8 @@ view, then added or removed. Undo steps back through the edit history.
 """
 from __future__ import annotations
 
+import html
+import logging
 import time
 from pathlib import Path
 
@@ -24,10 +26,12 @@ from ..paths import output_dir
 from ..voxels import validate_voxels
 
 __all__ = ["UNTRAINED", "add_box", "remove_box", "box_from_ranges", "office_chair", "CHAIR_EDITS",
-           "chair_editing_sequence", "detailizer_choices", "make_detailizer", "timed_detailize", "VoxelEditor"]
+           "chair_editing_sequence", "detailizer_choices", "make_detailizer", "timed_detailize", "next_free_path",
+           "VoxelEditor"]
 
 UNTRAINED = "untrained (w=8)"  # the detailizer choice used when no trained checkpoint is shipped
 GIVEN = "(given)"  # the dropdown entry of a Detailizer object passed to VoxelEditor
+logger = logging.getLogger(__name__)
 OUTPUT_DIR = output_dir()  # outputs/ of the checkout, or $ARTDECO_OUTPUT_DIR (artdeco_lite.paths)
 
 
@@ -148,6 +152,13 @@ def timed_detailize(detailizer, v) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 # --------------------------------------------------------------------------- the editor
+def next_free_path(folder, prefix: str, suffix: str) -> Path:
+    """``folder/<prefix><NNN><suffix>`` with NNN one past the highest number already there (001 in an empty one)."""
+    taken = [p.name[len(prefix):-len(suffix)] for p in Path(folder).glob(f"{prefix}*{suffix}")]
+    n = max([int(t) for t in taken if t.isdigit()], default=0) + 1
+    return Path(folder) / f"{prefix}{n:03d}{suffix}"
+
+
 class VoxelEditor:
     """Edit a coarse grid with ipywidgets; every edit re-runs the detailizer once and redraws both views.
 
@@ -281,13 +292,14 @@ class VoxelEditor:
         return ex
 
     def export(self, path=None) -> Path:
-        """Write the current detailed mesh as GLB (default ``out_dir/editor_<category>_k<k>_<n>.glb``)."""
+        """Write the current detailed mesh as GLB (default ``out_dir/editor_<category>_k<k>_<n>.glb``, ``n`` one
+        past the highest number already in ``out_dir``, so nothing is overwritten)."""
         from ..export import export_mesh
         from .fieldviz import display_threshold
 
         level, note = display_threshold(self.density, self.threshold_box.value)
-        if path is None:
-            path = self.out_dir / f"editor_{self.category_dd.value}_k{self.k}_{self.n_detailizations:03d}.glb"
+        if path is None:  # a fresh number: never overwrite an earlier export (of this session or an earlier one)
+            path = next_free_path(self.out_dir, f"editor_{self.category_dd.value}_k{self.k}_", ".glb")
         mesh = export_mesh(self.density, self.albedo, path, threshold=level)
         self.last_export = Path(path)
         self.status.value = (f"exported {len(mesh.faces):,} triangles at iso-level {level:.3g} to "
@@ -299,8 +311,9 @@ class VoxelEditor:
         """Run a callback; show an error in ``status`` (red) instead of losing it in the browser console."""
         try:
             fn(*args)
-        except ValueError as e:
-            self.status.value = f"<span style='color:#b00'>{type(e).__name__}: {e}</span>"
+        except Exception as e:  # noqa: BLE001  (ValueError, an unwritable folder (OSError), ...: all shown)
+            logger.warning("editor: %s: %s", type(e).__name__, e)
+            self.status.value = f"<span style='color:#b00'>{type(e).__name__}: {html.escape(str(e), quote=False)}</span>"
 
     def _on_detailizer(self, change):
         self.detailizer = self._given if change["new"] == GIVEN else make_detailizer(change["new"])
