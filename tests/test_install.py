@@ -89,6 +89,8 @@ def test_the_wheel_ships_the_data_and_the_version(installed):
         meta = z.read(next(n for n in names if n.endswith(".dist-info/METADATA"))).decode()
     shipped = {p.relative_to(ROOT).as_posix() for p in (ROOT / "data").rglob("*") if p.is_file()}
     assert {f"artdeco_lite/{n}" for n in shipped} <= names  # every data file, under artdeco_lite/data/
+    presets = {p.relative_to(ROOT).as_posix() for p in (ROOT / "artdeco_lite" / "configs").glob("*.json")}
+    assert presets and presets <= names  # the `train --config` presets
     assert f"Version: {artdeco_lite.__version__}\n" in meta and "License-Expression: MIT\n" in meta
     r = _run(installed, "-c", "import importlib.metadata as m, artdeco_lite as a, artdeco_lite.paths as p; "
                               "print(a.__file__); print(p.data_dir()); print(a.__version__, m.version('artdeco_lite'))")
