@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 import time
 from pathlib import Path
@@ -89,135 +88,9 @@ def cmd_detailize(args) -> int:
 
 
 def cmd_train(args) -> int:
-    """Train (or, with ``--resume RUN_DIR``, continue) a detailizer; see ``train --help`` and README "bad input"."""
-    from ..checkpointing import check_writable_dir, check_writable_file
-    from ..toy.toy_prior import load_toy_prior
-    from ..train_config import TrainConfig
+    from .train_command import cmd_train as run  # the run folder, --config, --resume: artdeco_lite.apps.train_command
 
-    run_dir, cfg, out, prior = (_resumed_run if args.resume else _new_run)(args, TrainConfig)
-    check_writable_file(out, what="--out checkpoint")  # before minutes of training, not after
-    check_writable_dir(run_dir, what="run folder")
-    guidance = load_toy_prior(prior)  # FileNotFoundError / ValueError (exit 2) if it is missing or unreadable
-    main_rank = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 writes (artdeco_lite.distributed)
-    if not args.resume:
-        _claim_run_dir(run_dir, args.overwrite, clear=main_rank)  # every rank checks: all refuse, or none
-        if main_rank:
-            from ..checkpointing import atomic_write_text
-
-            atomic_write_text(run_dir / RUN_FILE, json.dumps({"out": str(out), "prior": prior}, indent=1) + "\n")
-    return _train_and_save(cfg, guidance, out, run_dir, resume=bool(args.resume), main_rank=main_rank)
-
-
-RUN_FILE = "cli.json"  # in the run folder: --out and --prior of the run, for `train --resume RUN_DIR`
-_RUN_OUTPUTS = ("checkpoint.pt", "detailizer.pt")  # a run folder holding one of these is not reused silently
-
-
-def _new_run(args, TrainConfig):
-    """(run folder, TrainConfig, --out path, prior) of a new run: preset/file < flags < --set."""
-    from ..paths import output_dir
-    from ..toy.text import prompt_categories  # the toy vocabulary: ValueError on an unknown word
-    from ..train_config import load_config
-
-    kwargs = load_config(args.config) if args.config else {}
-    kwargs.pop("out_dir", None)  # a run folder's config.json names its old folder: the folder is --run-dir's
-    prompt = args.prompt if args.prompt is not None else kwargs.get("prompt")
-    if prompt is None:
-        raise UsageError("train needs --prompt (or a --config file that sets prompt), or --resume RUN_DIR")
-    cats = prompt_categories(prompt)  # before any slow work; "furniture" -> ("chair", "table")
-    kwargs["prompt"] = prompt
-    if args.category is not None:
-        kwargs.update(category=args.category, categories=None)
-    elif args.prompt is not None or not ({"category", "categories"} & kwargs.keys()):  # from the prompt
-        kwargs.update(category=cats[0], categories=None if len(cats) == 1 else list(cats))
-    for key in ("steps", "seed"):
-        if getattr(args, key) is not None:
-            kwargs[key] = getattr(args, key)
-    kwargs.update(_config_overrides(args.set, TrainConfig))
-    run_dir = Path(args.run_dir) if args.run_dir else output_dir() / "runs" / _slug(prompt)
-    kwargs["out_dir"] = str(run_dir)
-    cfg = TrainConfig(**kwargs)  # ValueError on a bad category / step count / override value
-    out = Path(args.out) if args.out else _default_out(prompt)
-    if out.suffix != ".pt":
-        raise UsageError(f"--out must end in .pt; got {out}")
-    return run_dir, cfg, out, args.prior
-
-
-def _resumed_run(args, TrainConfig):
-    """(run folder, TrainConfig, --out path, prior) of ``--resume RUN_DIR``: the run's own saved config."""
-    from ..runlog import CONFIG_FILE
-
-    run_dir = Path(args.resume)
-    given = [f for f, v in (("--prompt", args.prompt), ("--config", args.config), ("--category", args.category),
-                            ("--steps", args.steps), ("--seed", args.seed), ("--set", args.set),
-                            ("--run-dir", args.run_dir)) if v]
-    if given:
-        raise UsageError(f"--resume continues the run with its saved config; drop {', '.join(given)} "
-                         "(only --out and --prior may be given)")
-    if not (run_dir / "checkpoint.pt").is_file():
-        raise FileNotFoundError(f"nothing to resume in {run_dir}: it holds no checkpoint.pt")
-    try:
-        saved = json.loads((run_dir / CONFIG_FILE).read_text())
-        extra = json.loads((run_dir / RUN_FILE).read_text()) if (run_dir / RUN_FILE).is_file() else {}
-    except (OSError, ValueError) as e:
-        raise ValueError(f"cannot resume {run_dir}: its {CONFIG_FILE} / {RUN_FILE} is unreadable ({e})") from None
-    cfg = TrainConfig(**{**saved, "out_dir": str(run_dir)})
-    out = Path(args.out or extra.get("out") or _default_out(cfg.prompt))
-    return run_dir, cfg, out, args.prior or extra.get("prior")
-
-
-def _default_out(prompt: str) -> Path:
-    from ..paths import output_dir
-
-    return output_dir() / "checkpoints" / f"{_slug(prompt)}.pt"
-
-
-def _claim_run_dir(run_dir: Path, overwrite: bool, clear: bool = True) -> None:
-    """Refuse a run folder that holds an earlier run's checkpoint, unless ``--overwrite`` (then, with ``clear``,
-    delete it)."""
-    held = [run_dir / n for n in _RUN_OUTPUTS if (run_dir / n).is_file()]
-    if held and not overwrite:
-        raise UsageError(f"run folder {run_dir} already holds {held[0].name}: continue it with --resume {run_dir}, "
-                         "start again in it with --overwrite, or pick another --run-dir")
-    for p in held if clear else ():
-        p.unlink(missing_ok=True)
-
-
-def _train_and_save(cfg, guidance, out: Path, run_dir: Path, resume: bool, main_rank: bool = True) -> int:
-    import dataclasses
-
-    from ..distributed import shutdown
-    from ..runlog import TrainingInterrupted
-    from ..toy.training import train_detailizer
-
-    t0 = time.perf_counter()
-    try:  # under torchrun every rank trains (artdeco_lite.distributed); rank 0 writes
-        det = train_detailizer(cfg, guidance, resume=resume).detailizer
-    except TrainingInterrupted as e:
-        if main_rank:
-            print(f"stopped after step {e.step} of {cfg.steps}; checkpoint in {run_dir}. Continue with: "
-                  f"python -m artdeco_lite train --resume {run_dir}", file=sys.stderr)
-        return 128 + e.signum  # the shell's convention for "killed by signal N"
-    finally:
-        shutdown()
-    wall = time.perf_counter() - t0
-    if not main_rank:
-        return 0
-    meta = dict(wall_time_s=round(wall, 1), config=dataclasses.asdict(cfg))  # + the trainer's metadata
-    try:
-        det.save(out, **meta)
-    except OSError as e:  # checked before training, yet it failed now: keep the weights somewhere safe
-        safe = run_dir / "detailizer.pt"
-        try:
-            det.save(safe, **meta)
-        except OSError:
-            import tempfile
-
-            safe = Path(tempfile.gettempdir()) / f"artdeco_{_slug(cfg.prompt)}_{os.getpid()}.pt"
-            det.save(safe, **meta)
-        raise OSError(f"could not write {out} ({e.strerror or e}); the trained weights are safe in {safe}") from None
-    print(f"wrote {out} ({cfg.steps} steps in {wall:.0f} s; run folder {run_dir}); use it with --detailizer {out}, "
-          f"or copy it to data/checkpoints/ to list it")
-    return 0
+    return run(args)
 
 
 def _config_overrides(pairs, config_cls) -> dict:
