@@ -5,16 +5,23 @@ the comment says so.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+import math
+import os
+from dataclasses import dataclass, fields
+from pathlib import Path
 
 import torch
 
 from .losses import SDS_FORMS, WEIGHTINGS
 from .voxels import DILATE_MODES
 
-__all__ = ["TrainConfig", "MASK_TARGETS"]
+__all__ = ["TrainConfig", "MASK_TARGETS", "PRESETS_DIR", "preset_names", "load_config"]
 
 MASK_TARGETS = ("coarse", "structure_mask")
+# field types _check_types enforces where the default's type does not say it (defaults of None)
+_KINDS = {"num_threads": int, "bf16": bool, "out_dir": str, "categories": tuple, "betas": tuple, "tensorboard": bool}
+_OPTIONAL = ("num_threads", "bf16", "out_dir", "categories", "tensorboard")  # None allowed
 
 
 @dataclass
@@ -55,12 +62,15 @@ class TrainConfig:
     # on where the CPU has native bf16 (AVX512-BF16/AMX, see fastpath) or on CUDA; ~2x faster per step there
     preview_every: int = 0  # write out_dir/preview_XXXXXX.png every N steps (0: only at the end)
     checkpoint_every: int = 50  # write out_dir/checkpoint.pt every N steps (0: only at the end)
-    out_dir: str | None = None  # previews, checkpoint.pt, detailizer.pt; None: write nothing (no resume)
+    out_dir: str | None = None  # previews, checkpoint.pt, detailizer.pt, config.json, metrics.jsonl (runlog);
+    # None: write nothing (no resume, no log)
+    tensorboard: bool | None = None  # TensorBoard events in out_dir/tb: None = where `tensorboard` is installed
 
     def __post_init__(self) -> None:
         def bad(name, why):
             raise ValueError(f"TrainConfig.{name} {why}; got {getattr(self, name)!r}")
 
+        self._check_types(bad)  # first: the range checks below compare numbers (a str would raise TypeError)
         for name in ("k", "steps", "render_size", "n_samples", "n_groups", "width"):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or v < 1:
@@ -108,6 +118,37 @@ class TrainConfig:
             if not self.categories:
                 bad("categories", "must name at least one category (or be None)")
 
+    def _check_types(self, bad) -> None:
+        """Each field has its annotated type: a --set or config-file value of the wrong kind (``lr="abc"``,
+        ``k=[16]``, ``betas=5``) or a non-finite float (``lr=Infinity``, ``guidance_scale=NaN``) is a ValueError."""
+        real = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
+        for f in fields(self):
+            v, kind = getattr(self, f.name), _KINDS.get(f.name, type(f.default))
+            if v is None and f.name in _OPTIONAL:
+                continue
+            if f.name == "out_dir" and isinstance(v, os.PathLike):
+                v = os.fspath(v)
+                setattr(self, f.name, v)
+            if kind is float:
+                if not real(v) or not math.isfinite(v):
+                    bad(f.name, "must be a finite number")
+                setattr(self, f.name, float(v))
+            elif kind is int and (not real(v) or v != int(v)):
+                bad(f.name, "must be an integer")
+            elif kind is int:
+                setattr(self, f.name, int(v))
+            elif kind is bool and not isinstance(v, bool):
+                bad(f.name, "must be true or false")
+            elif kind is str and not isinstance(v, str):
+                bad(f.name, "must be a string")
+        if not isinstance(self.betas, (tuple, list)) or len(self.betas) != 2 or not all(
+                real(b) and math.isfinite(b) for b in self.betas):
+            bad("betas", "must be two numbers in [0, 1)")
+        self.betas = tuple(float(b) for b in self.betas)
+        if self.categories is not None and (isinstance(self.categories, str) or not isinstance(
+                self.categories, (tuple, list)) or not all(isinstance(c, str) for c in self.categories)):
+            bad("categories", "must be a list of category names (or None)")
+
     @property
     def torch_device(self) -> torch.device:
         """``device`` resolved: "auto" -> cuda when ``torch.cuda.is_available()``, else cpu."""
@@ -123,3 +164,36 @@ class TrainConfig:
     @property
     def category_list(self) -> tuple[str, ...]:
         return self.categories if self.categories is not None else (self.category,)
+
+
+# ----------------------------------------------------------------------------------------- config files and presets
+PRESETS_DIR = Path(__file__).resolve().parent / "configs"  # named presets shipped with the package: <name>.json
+
+
+def preset_names() -> list[str]:
+    """The shipped presets: ``toy`` (how data/checkpoints were trained) and ``paper`` (the official recipe)."""
+    return sorted(p.stem for p in PRESETS_DIR.glob("*.json"))
+
+
+def load_config(name_or_path) -> dict:
+    """A preset name (:func:`preset_names`) or a JSON file of TrainConfig fields -> ``{field: value}``.
+
+    The file is one JSON object; keys starting with ``_`` are comments. A run folder's ``config.json`` (written by
+    every run, :mod:`artdeco_lite.runlog`) is such a file. ``TrainConfig(**{**load_config("toy"), "steps": 50})``
+    applies overrides on top. Unknown fields and unreadable files are one-line ValueErrors naming the file.
+    """
+    s = os.fspath(name_or_path)
+    p = PRESETS_DIR / f"{s}.json" if s in preset_names() else Path(s).expanduser()
+    if not p.is_file():
+        raise FileNotFoundError(f"config {s!r} not found: give a JSON file or a preset name ({', '.join(preset_names())})")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"{p} is not a readable JSON config ({type(e).__name__}: {e})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{p} must hold one JSON object of TrainConfig fields; got {type(data).__name__}")
+    known = {f.name for f in fields(TrainConfig)}
+    unknown = sorted(k for k in data if not k.startswith("_") and k not in known)
+    if unknown:
+        raise ValueError(f"{p}: unknown TrainConfig field(s) {unknown}")
+    return {k: v for k, v in data.items() if not k.startswith("_")}

@@ -26,6 +26,8 @@ def test_the_package_list_names_every_subpackage_and_data_folder():
     listed = set(PYPROJECT["tool"]["setuptools"]["packages"])
     code = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "artdeco_lite").rglob("__init__.py")}
     data = {"artdeco_lite.data"} | {f"artdeco_lite.data.{d.name}" for d in (ROOT / "data").iterdir() if d.is_dir()}
+    data |= {".".join(d.relative_to(ROOT).parts) for d in (ROOT / "artdeco_lite").rglob("*")  # e.g. configs/
+             if d.is_dir() and d.name != "__pycache__" and not (d / "__init__.py").exists()}
     assert listed == code | data, f"missing: {sorted(code | data - listed)}; extra: {sorted(listed - code - data)}"
     assert PYPROJECT["tool"]["setuptools"]["package-dir"] == {"artdeco_lite.data": "data"}
 
@@ -89,6 +91,8 @@ def test_the_wheel_ships_the_data_and_the_version(installed):
         meta = z.read(next(n for n in names if n.endswith(".dist-info/METADATA"))).decode()
     shipped = {p.relative_to(ROOT).as_posix() for p in (ROOT / "data").rglob("*") if p.is_file()}
     assert {f"artdeco_lite/{n}" for n in shipped} <= names  # every data file, under artdeco_lite/data/
+    presets = {p.relative_to(ROOT).as_posix() for p in (ROOT / "artdeco_lite" / "configs").glob("*.json")}
+    assert presets and presets <= names  # the `train --config` presets
     assert f"Version: {artdeco_lite.__version__}\n" in meta and "License-Expression: MIT\n" in meta
     r = _run(installed, "-c", "import importlib.metadata as m, artdeco_lite as a, artdeco_lite.paths as p; "
                               "print(a.__file__); print(p.data_dir()); print(a.__version__, m.version('artdeco_lite'))")
