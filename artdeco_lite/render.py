@@ -22,10 +22,11 @@ Deliberate departures from the official code (threestudio + nerfacc), all for a 
   probability 0.5, and otherwise uses a small MLP on the view direction.
 
 Speed (``skip_empty=True``; ``skip_empty=False`` is the plain dense reference): rays that miss the occupied
-box are not marched, each ray only visits the index range of samples inside that box, and the grid is only
-sampled where a sample's trilinear neighbourhood holds a non-zero density (a one-voxel dilation of the
-occupancy). Skipped samples have sigma = 0 exactly, so the picture is the same and so are the gradients wrt
-albedo and wrt every voxel inside ``occupancy`` (default ``density > 0``).
+box are not marched, each ray only visits the index range of samples inside that box, the grid is only
+sampled where a sample's trilinear cell holds an occupied voxel, and the kept samples of all rays are sampled
+and composited at once (packed), with hand-written backwards (:mod:`artdeco_lite.raymarch`). Skipped samples
+have sigma = 0 exactly, so the picture is the same and so are the gradients wrt albedo and wrt every voxel
+inside ``occupancy`` (default ``density > 0``).
 """
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ import torch
 import torch.nn.functional as F
 
 from .cameras import Cameras, get_rays
-from .voxels import dilate_t
+from .raymarch import march_packed, ray_box_intersect
 
 __all__ = ["RenderOutput", "render", "render_coarse_opacity", "ray_box_intersect", "sample_grid",
            "composite"]
@@ -56,26 +57,6 @@ class RenderOutput:
 
 
 # --------------------------------------------------------------------------- building blocks
-def ray_box_intersect(origins, dirs, lo=-1.0, hi=1.0):
-    """Slab-method ray/box intersection.
-
-    Parameters
-    ----------
-    origins, dirs : (R, 3) ray origins and directions.
-    lo, hi : float or (3,) box corners.
-
-    Returns
-    -------
-    near, far : (R,) entry/exit distances (``near`` clamped at 0, for cameras inside the box).
-    hit : (R,) bool, the ray crosses the box in front of its origin.
-    """
-    safe = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
-    t1, t2 = (lo - origins) / safe, (hi - origins) / safe
-    near = torch.minimum(t1, t2).amax(-1).clamp(min=0.0)
-    far = torch.maximum(t1, t2).amin(-1)
-    return near, far, far > near
-
-
 def sample_grid(grid: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     """Trilinear sample of one shape's grid at world points.
 
@@ -175,64 +156,6 @@ def _march_dense(grid, o, d, jitter, n_samples, chunk):
     return torch.cat(ops), (torch.cat(rgbs) if C > 1 else None), torch.cat(depths)
 
 
-def _march_sparse(grid, o, d, jitter, n_samples, occ_dil, chunk):
-    """Empty-space skipping path; same samples and same result as :func:`_march_dense`.
-
-    occ_dil : (K,K,K) bool, the occupancy dilated by one voxel, axes ordered (z, y, x) like ``o`` and ``d``.
-    A sample whose nearest voxel is not in it has all 8 trilinear neighbours empty, i.e. sigma = 0 exactly.
-    (The per-ray cumulative sum runs in float64 over the kept samples of a chunk, so long chunks stay exact.)"""
-    R, C, K = o.shape[0], grid.shape[0], grid.shape[-1]
-    dt = grid.dtype
-    out_op, out_dep = grid.new_zeros(R), grid.new_zeros(R)
-    out_rgb = grid.new_zeros(R, 3) if C > 1 else None
-    nz = occ_dil.nonzero()
-    if nz.shape[0] == 0:
-        return out_op, out_rgb, out_dep
-    near, far, hit = ray_box_intersect(o, d)
-    h = 2.0 / K  # (a) cull rays that miss the box of the dilated occupancy
-    lo, hi = -1.0 + nz.amin(0) * h - 1e-4, -1.0 + (nz.amax(0) + 1) * h + 1e-4
-    near_o, far_o, hit_o = ray_box_intersect(o, d, lo.to(o), hi.to(o))
-    idx = (hit & hit_o).nonzero().squeeze(1)
-    occ_flat = occ_dil.reshape(-1)
-    lin_w = torch.tensor([K * K, K, 1], dtype=o.dtype, device=o.device)
-    for s in range(0, idx.shape[0], chunk):
-        ci = idx[s:s + chunk]
-        n0, jit, oc, dc = near[ci], jitter[ci], o[ci], d[ci]
-        delta = (far[ci] - n0) / n_samples  # (Rc,)
-        # (b) only the sample indices whose t lies in the occupied box (one extra on each side)
-        i_lo = (((near_o[ci] - n0) / delta - jit).floor() - 1).clamp(0, n_samples)
-        i_hi = (((far_o[ci] - n0) / delta - jit).ceil() + 1).clamp(0, n_samples)
-        width = int((i_hi - i_lo).max())
-        j = torch.arange(width, device=o.device, dtype=o.dtype)
-        # voxel coordinates of the candidate samples, u = (p + 1) K / 2, as one affine map of j per ray
-        t0 = n0 + (i_lo + jit) * delta
-        a = (oc + t0[:, None] * dc + 1.0) * (K / 2)
-        b = (delta[:, None] * dc) * (K / 2)
-        u = torch.addcmul(a[:, None, :], j[None, :, None], b[:, None, :])  # (Rc, width, 3)
-        lin = u.floor_().clamp_(0, K - 1) @ lin_w  # nearest-voxel linear index, (Rc, width)
-        keep = occ_flat[lin.long()] & (j[None, :] < (i_hi - i_lo)[:, None])
-        r, jj = keep.nonzero().unbind(1)  # kept samples, ray-major
-        if r.shape[0] == 0:
-            continue
-        # (c) the kept samples, recomputed with exactly the dense path's arithmetic
-        t = n0[r] + ((i_lo[r] + jj.to(dt)) + jit[r]) * delta[r]
-        pts = oc[r] + t[:, None] * dc[r]
-        vals = _sample_zyx(grid, pts)  # (N, C)
-        sd = vals[:, 0] * delta[r]
-        # per-ray exclusive cumulative sum over the kept samples (flat cumsum in float64, minus each ray's start)
-        cs = sd.double().cumsum(0) - sd.double()
-        counts = keep.sum(1)
-        first = counts.cumsum(0) - counts
-        T = torch.exp(-(cs - cs[first[r]]).to(dt))
-        w = T * -torch.expm1(-sd)
-        g = ci[r]
-        out_op = out_op.index_add(0, g, w)
-        out_dep = out_dep.index_add(0, g, w * t)
-        if C > 1:
-            out_rgb = out_rgb.index_add(0, g, w[:, None] * vals[:, 1:])
-    return out_op, out_rgb, out_dep
-
-
 def _render_grids(grid, cameras, H, W, n_samples, stratified, generator, occupancy, skip_empty, chunk):
     """grid (B,C,K,K,K). Returns opacity (V,1,H,W), rgb (V,3,H,W) or None, depth (V,1,H,W)."""
     B, C, K = grid.shape[0], grid.shape[1], grid.shape[-1]
@@ -244,19 +167,15 @@ def _render_grids(grid, cameras, H, W, n_samples, stratified, generator, occupan
         raise ValueError(f"n_samples and chunk must be >= 1; got {n_samples}, {chunk}")
     cameras = cameras.to(grid.device)
     o, d = get_rays(cameras, H, W)
-    # rays in (z, y, x) order, the order grid_sample reads coordinates in
-    o, d = o.flip(-1).reshape(B, -1, 3).to(grid.dtype), d.flip(-1).reshape(B, -1, 3).to(grid.dtype)
+    o, d = o.reshape(B, -1, 3).to(grid.dtype), d.reshape(B, -1, 3).to(grid.dtype)
     if stratified:
         jitter = torch.rand(V * H * W, generator=generator).to(o).reshape(B, -1)
     else:
         jitter = torch.full((B, o.shape[1]), 0.5, dtype=o.dtype, device=o.device)
-    occ_dil = None
-    if skip_empty:
-        occ = grid[:, 0].detach() > 0 if occupancy is None else occupancy
-        occ_dil = (dilate_t(occ[:, None].to(torch.float32), 1)[:, 0] > 0).permute(0, 3, 2, 1)  # (B, z, y, x)
-    res = [_march_dense(grid[b], o[b], d[b], jitter[b], n_samples, chunk) if occ_dil is None else
-           _march_sparse(grid[b], o[b], d[b], jitter[b], n_samples, occ_dil[b].contiguous(), chunk)
-           for b in range(B)]
+    occ = (grid[:, 0].detach() > 0 if occupancy is None else occupancy) if skip_empty else None
+    # the dense reference passes rays in (z, y, x) order, the order grid_sample reads coordinates in
+    res = [_march_dense(grid[b], o[b].flip(-1), d[b].flip(-1), jitter[b], n_samples, chunk) if occ is None else
+           march_packed(grid[b], o[b], d[b], jitter[b], n_samples, occ[b], chunk) for b in range(B)]
     opacity = torch.cat([r[0] for r in res]).reshape(V, 1, H, W)
     depth = torch.cat([r[2] for r in res]).reshape(V, 1, H, W)
     rgb = None if C == 1 else torch.cat([r[1] for r in res]).reshape(V, H, W, 3).permute(0, 3, 1, 2)

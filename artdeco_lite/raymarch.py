@@ -1,0 +1,231 @@
+"""Packed-sample ray marching: the renderer's empty-space-skipping path (``render(..., skip_empty=True)``, §3.2).
+
+Same samples and the same sums as the dense reference marcher in :mod:`artdeco_lite.render` (every sample of
+every ray, ``F.grid_sample``), so the same picture and gradients up to float rounding (tests: 1e-5):
+
+* :func:`cell_occupancy` -- a sample at voxel coordinates u = (p + 1) K / 2 reads the 2^3 voxels
+  floor(u - 1/2) + {0, 1}^3 (its trilinear *cell*). A cell none of whose voxels is occupied gives sigma = 0
+  exactly, so its samples are dropped (an exact test; tighter than "nearest voxel in the dilated occupancy").
+* :class:`TrilinearSample` -- an autograd Function: the 8 corner rows and weights of each sample are computed
+  once; the forward is a sparse (N x M, 8 non-zeros per row) times dense (M x C) product, the backward its
+  transpose as one ``index_add_`` into the (zero-padded) grid's rows.
+* :class:`CompositePacked` -- alpha compositing over the kept samples of all rays at once (packed ray-major),
+  with the backward written out analytically (no autograd graph of cumsum/exp/index_add nodes):
+  w_i = T_i a_i, T_i = exp(-sum_{j<i} s_j), a_i = 1 - exp(-s_i), s_i = sigma_i delta;
+  dL/ds_i = g_i (T_i - w_i) - sum_{j>i} g_j w_j, with g_i = dL/dw_i.
+
+Departures: none in the maths. Points are clamped to the [-1, 1]^3 box before sampling (they lie on it up to
+rounding: the samples run between the ray's box entry and exit), and the per-ray sums run in float64 over the
+packed samples (long rays stay exact).
+"""
+from __future__ import annotations
+
+import itertools
+import warnings
+
+import torch
+import torch.nn.functional as F
+
+__all__ = ["ray_box_intersect", "cell_occupancy", "corner_rows", "TrilinearSample", "trilinear", "CompositePacked", "march_packed"]
+
+SAMPLER = "grid_sample"  # or "function" (TrilinearSample); both exact; grid_sample measured faster on CPU
+_CORNERS = list(itertools.product((0, 1), repeat=3))  # (dx, dy, dz), x outermost
+
+
+def ray_box_intersect(origins, dirs, lo=-1.0, hi=1.0):
+    """Slab-method ray/box intersection.
+
+    Parameters
+    ----------
+    origins, dirs : (R, 3) ray origins and directions.
+    lo, hi : float or (3,) box corners.
+
+    Returns
+    -------
+    near, far : (R,) entry/exit distances (``near`` clamped at 0, for cameras inside the box).
+    hit : (R,) bool, the ray crosses the box in front of its origin.
+    """
+    safe = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
+    t1, t2 = (lo - origins) / safe, (hi - origins) / safe
+    near = torch.minimum(t1, t2).amax(-1).clamp(min=0.0)
+    far = torch.maximum(t1, t2).amin(-1)
+    return near, far, far > near
+
+
+def cell_occupancy(occ: torch.Tensor) -> torch.Tensor:
+    """(K, K, K) bool occupancy -> (K+2, K+2, K+2) bool: entry c (c in [0, K]^3) is True where any of the voxels
+    c - 1 + {0, 1}^3 inside the grid is occupied, i.e. where a sample whose trilinear cell is c can be non-zero.
+
+    Indexed like the zero-padded grid (voxel v at v + 1), so a cell's entry sits at the row of its first corner
+    (see :func:`corner_rows`); the last index of each axis is always False."""
+    K = occ.shape[-1]
+    p = F.pad(occ[None, None].to(torch.uint8), (1,) * 6)[0, 0].bool()  # (K+2)^3, voxel v at v + 1
+    cell = torch.zeros_like(p)
+    core = cell[:K + 1, :K + 1, :K + 1]
+    for dx, dy, dz in _CORNERS:
+        core |= p[dx:dx + K + 1, dy:dy + K + 1, dz:dz + K + 1]
+    return cell
+
+
+def corner_rows(pts: torch.Tensor, K: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Trilinear corners of world points (x, y, z) in a K^3 grid (voxel centres at -1 + (i + 1/2) 2 / K, the
+    ``grid_sample(align_corners=False)`` convention), as rows of the zero-padded (K+2)^3 grid flattened x-major.
+
+    pts : (N, 3). Returns idx (N, 8) long (corner order :data:`_CORNERS`) and weights (N, 8), same dtype."""
+    P = K + 2
+    u = (pts.T.clamp(-1.0, 1.0) * (K / 2)).add_(K / 2 - 0.5)  # (3, N): u - 1/2 in voxel units
+    base = u.floor()
+    f = u - base  # (3, N) fractional position inside the cell
+    b = base.to(torch.long).add_(1)  # padded index of the first corner, in [0, K]
+    first = (b[0] * P + b[1]) * P + b[2]
+    off = torch.tensor([(dx * P + dy) * P + dz for dx, dy, dz in _CORNERS], device=pts.device)
+    wx, wy, wz = (torch.stack([1.0 - f[i], f[i]]) for i in range(3))  # (2, N) each
+    w = (wx[:, None, :] * wy[None, :, :]).reshape(4, 1, -1) * wz[None]  # (4, 2, N) -> corners x-major
+    return first[:, None] + off, w.reshape(8, -1).T.contiguous()
+
+
+def _spmm(idx, w, table):
+    """sum_k w[n, k] table[idx[n, k]]: a CSR (N x M) times dense (M x C) product (8 non-zeros per row)."""
+    N = idx.shape[0]
+    crow = torch.arange(0, 8 * N + 1, 8, device=idx.device)
+    with warnings.catch_warnings():  # "sparse CSR support is in beta"
+        warnings.simplefilter("ignore")
+        a = torch.sparse_csr_tensor(crow, idx.reshape(-1), w.reshape(-1), (N, table.shape[0]))
+        return a @ table
+
+
+class TrilinearSample(torch.autograd.Function):
+    """out (N, C) = sum_k w[n, k] table[idx[n, k]]; differentiable wrt ``table`` (M, C) only.
+
+    Backward: grad_table[idx[n, k]] += w[n, k] grad_out[n] (one ``index_add_``), instead of ``grid_sample``'s
+    backward that recomputes the corners and weights."""
+
+    @staticmethod
+    def forward(ctx, table, idx, w):
+        ctx.save_for_backward(idx, w)
+        ctx.rows = table.shape[0]
+        return _spmm(idx, w, table)
+
+    @staticmethod
+    def backward(ctx, g):
+        idx, w = ctx.saved_tensors
+        flat = idx.reshape(-1)
+        grad = g.new_zeros(g.shape[1], ctx.rows)
+        for c in range(g.shape[1]):  # one 1-D index_add per channel (faster than 2-D rows of C on CPU)
+            grad[c].index_add_(0, flat, (w * g[:, c, None]).reshape(-1))
+        return grad.T, None, None
+
+
+def trilinear(grid: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """Trilinear sample of grid (C, K, K, K) [c, x, y, z] at world points (N, 3) (x, y, z), zero outside -> (N, C).
+
+    Same values as ``render.sample_grid`` (``grid_sample``), through :class:`TrilinearSample`."""
+    C, K = grid.shape[0], grid.shape[-1]
+    table = F.pad(grid, (1,) * 6).permute(1, 2, 3, 0).reshape(-1, C)  # ((K+2)^3, C), zero border
+    idx, w = corner_rows(pts, K)
+    return TrilinearSample.apply(table, idx, w.to(grid.dtype))
+
+
+def _grid_sample(grid, pts):
+    """``F.grid_sample`` at world points (x, y, z) (it reads coordinates in (z, y, x) order) -> (N, C)."""
+    out = F.grid_sample(grid[None], pts.flip(-1).reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="zeros",
+                        align_corners=False)
+    return out.reshape(grid.shape[0], -1).T
+
+
+class CompositePacked(torch.autograd.Function):
+    """Alpha compositing of packed samples: s (N,) = sigma delta, color (N, Cc) or (N, 0), t (N,), ray (N,)
+    ray index (ray-major, non-decreasing), R rays. Returns opacity (R,), rgb (R, Cc), depth (R,).
+    Differentiable wrt s and color (see the module docstring for the backward)."""
+
+    @staticmethod
+    def forward(ctx, s, color, t, ray, R):
+        s64 = s.double()
+        cs = s64.cumsum(0)
+        counts = torch.bincount(ray, minlength=R)
+        ends = counts.cumsum(0)  # one past each ray's last sample
+        start_cs = torch.cat([cs.new_zeros(1), cs])[ends - counts]  # cumsum before each ray's first sample
+        T = torch.exp(-(cs - s64 - start_cs[ray])).to(s.dtype)  # exclusive per-ray sum
+        w = T * -torch.expm1(-s)
+        op = s.new_zeros(R).index_add_(0, ray, w)
+        dep = s.new_zeros(R).index_add_(0, ray, w * t)
+        rgb = color.new_zeros(R, color.shape[1]).index_add_(0, ray, w[:, None] * color)
+        ctx.save_for_backward(color, t, ray, ends, T, w)
+        return op, rgb, dep
+
+    @staticmethod
+    def backward(ctx, g_op, g_rgb, g_dep):
+        color, t, ray, ends, T, w = ctx.saved_tensors
+        gw = g_op[ray] + g_dep[ray] * t  # dL/dw_i
+        g_rgb_r = g_rgb[ray]
+        if color.shape[1]:
+            gw = gw + (g_rgb_r * color).sum(1)
+        cw = (gw * w).double().cumsum(0)
+        after = (torch.cat([cw.new_zeros(1), cw])[ends][ray] - cw).to(w.dtype)  # sum_{j > i, same ray} g_j w_j
+        g_s = gw * (T - w) - after
+        return g_s, w[:, None] * g_rgb_r, None, None, None
+
+
+def _candidates(occ_cell, o, d, jitter, n_samples, near, far, near_o, far_o, chunk):
+    """Kept (ray, sample index) pairs: ray-major, inside the occupied box, trilinear cell occupied."""
+    K = occ_cell.shape[-1] - 2
+    P = K + 2
+    flat = occ_cell.reshape(-1)
+    lin_w = torch.tensor([P * P, P, 1], dtype=o.dtype, device=o.device)
+    delta = (far - near) / n_samples
+    # only the sample indices whose t lies in the occupied box (one extra on each side)
+    i_lo = (((near_o - near) / delta - jitter).floor() - 1).clamp(0, n_samples)
+    i_hi = (((far_o - near) / delta - jitter).ceil() + 1).clamp(0, n_samples)
+    rays, steps = [], []
+    for s in range(0, o.shape[0], chunk):
+        sl = slice(s, s + chunk)
+        n_c = (i_hi[sl] - i_lo[sl])
+        width = int(n_c.max()) if n_c.numel() else 0
+        if width <= 0:
+            continue
+        j = torch.arange(width, device=o.device, dtype=o.dtype)
+        t0 = near[sl] + (i_lo[sl] + jitter[sl]) * delta[sl]
+        a = (o[sl] + t0[:, None] * d[sl] + 1.0) * (K / 2) + 0.5  # u + 1/2: first corner + 1
+        b = (delta[sl, None] * d[sl]) * (K / 2)
+        u = torch.addcmul(a[:, None, :], j[None, :, None], b[:, None, :])  # (Rc, width, 3)
+        lin = u.floor_().clamp_(0, K) @ lin_w  # cell row (u up to rounding; see march_packed)
+        keep = flat[lin.long()] & (j[None, :] < n_c[:, None])
+        r, jj = keep.nonzero().unbind(1)
+        rays.append(r + s), steps.append(jj)
+    if not rays:
+        e = torch.zeros(0, dtype=torch.long, device=o.device)
+        return e, e.to(o.dtype), delta, i_lo
+    return torch.cat(rays), torch.cat(steps).to(o.dtype), delta, i_lo
+
+
+def march_packed(grid, o, d, jitter, n_samples, occ, chunk):
+    """Empty-space-skipping marcher for one shape; same samples and result as the dense marcher.
+
+    grid (C, K, K, K) [c, x, y, z]; o, d (R, 3) rays in (x, y, z); jitter (R,); occ (K, K, K) bool [x, y, z],
+    the voxels that may be non-zero. Returns opacity (R,), rgb (R, 3) or None, depth (R,)."""
+    R, C, K = o.shape[0], grid.shape[0], grid.shape[-1]
+    empty = (grid.new_zeros(R), grid.new_zeros(R, 3) if C > 1 else None, grid.new_zeros(R))
+    nz = occ.nonzero()
+    if nz.shape[0] == 0:
+        return empty
+    near, far, hit = ray_box_intersect(o, d)
+    h = 2.0 / K  # cull rays that miss the box of the occupied cells (one voxel margin)
+    lo, hi = -1.0 + nz.amin(0) * h - h / 2 - 1e-4, -1.0 + (nz.amax(0) + 1) * h + h / 2 + 1e-4
+    near_o, far_o, hit_o = ray_box_intersect(o, d, lo.to(o), hi.to(o))
+    idx = (hit & hit_o).nonzero().squeeze(1)
+    if idx.shape[0] == 0:
+        return empty
+    ray, step, delta, i_lo = _candidates(cell_occupancy(occ), o[idx], d[idx], jitter[idx], n_samples, near[idx],
+                                         far[idx], near_o[idx], far_o[idx], chunk)
+    if ray.shape[0] == 0:
+        return empty
+    # the kept samples, with exactly the dense path's arithmetic: t = near + (i + jitter) delta, p = o + t d
+    t = near[idx][ray] + ((i_lo[ray] + step) + jitter[idx][ray]) * delta[ray]
+    pts = o[idx][ray] + t[:, None] * d[idx][ray]
+    vals = trilinear(grid, pts) if SAMPLER == "function" else _grid_sample(grid, pts)  # (N, C)
+    color = vals[:, 1:]
+    op, rgb, dep = CompositePacked.apply(vals[:, 0] * delta[ray], color, t, ray, idx.shape[0])
+    out_op = grid.new_zeros(R).index_copy(0, idx, op)
+    out_dep = grid.new_zeros(R).index_copy(0, idx, dep)
+    out_rgb = grid.new_zeros(R, 3).index_copy(0, idx, rgb) if C > 1 else None
+    return out_op, out_rgb, out_dep
