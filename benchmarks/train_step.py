@@ -201,6 +201,7 @@ def main(argv=None) -> int:
         print(json.dumps(memory_worker(args.memory_worker, 2, args.threads)))
         return 0
 
+    load0 = os.getloadavg()
     torch.set_num_threads(args.threads)
     guidance, prior_desc = load_prior()
     cfg = TrainConfig()
@@ -244,7 +245,8 @@ def main(argv=None) -> int:
     print(f"target fast >= {TARGET:.0f}x naive ({'CPU' if args.threads == 1 else 'wall'} time): "
           f"{'MET' if headline >= TARGET else 'NOT MET'} ({headline:.1f}x)")
     print("phase times are CPU seconds; 'step MB' = peak RSS minus RSS after setup, each path in a fresh process")
-    print(f"load average at the end: {' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
+    print(f"load average before / after: {' '.join(f'{x:.1f}' for x in load0)} / "
+          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
     return 0
 
 
