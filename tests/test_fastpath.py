@@ -92,7 +92,9 @@ def test_sparse_plan_is_sparse_and_complete():
 def test_sparse_is_automatic_at_wide_widths(model):
     v = small_shape(8, 1, 5)
     model.detailize(v)
-    assert model.last_sparse is False  # width 4 < SPARSE_MIN_WIDTH: the dense convs win
+    assert model.last_sparse is False  # width 4 < SPARSE_MIN_WIDTH and a full crop: the dense convs win
+    model.detailize(small_shape(24, 2, 7))
+    assert model.last_sparse is True  # ... but a thin shape fills < SPARSE_MAX_FILL of its crop
     torch.manual_seed(0)
     wide = Detailizer(width=fastpath.SPARSE_MIN_WIDTH).eval()
     d, _ = wide.detailize(v)

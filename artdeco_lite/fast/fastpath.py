@@ -39,7 +39,8 @@ from .sparse_cnn import SparsePlan, sparse_forward, sparse_plan
 from ..voxels import downsample_max_t
 
 __all__ = ["BF16_PATH", "FP32_PATH", "bf16_disabled", "bf16_is_fast", "choose_path", "describe", "crop_box",
-           "SparsePlan", "sparse_plan", "sparse_forward", "SPARSE_MIN_WIDTH", "FastOutput", "run_detailizer"]
+           "SparsePlan", "sparse_plan", "sparse_forward", "SPARSE_MIN_WIDTH", "SPARSE_MAX_FILL", "FastOutput",
+           "run_detailizer"]
 
 BF16_PATH = "bf16+channels_last"
 FP32_PATH = "fp32"
@@ -127,7 +128,8 @@ def crop_box(mask: torch.Tensor, factor: int, margin: int) -> tuple[tuple[int, i
 
 
 # ----------------------------------------------------------------------------------------- the inference forward
-SPARSE_MIN_WIDTH = 16  # auto: below this width the GEMMs are too narrow and the dense convs win (measured, 2 cores)
+SPARSE_MIN_WIDTH = 16  # auto: from this width on the sparse fine layers always win (measured, 2 cores)
+SPARSE_MAX_FILL = 0.1  # auto, narrower nets: sparse while the mask fills < 10 % of the crop (w=8: 2x at k=32 chairs)
 
 
 _LAYOUT_LOCK = threading.Lock()
@@ -184,13 +186,15 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
         crop: run on the mask's bounding box + receptive field only (exact inside the mask).
         sparse: evaluate the four fine layers only where the mask's outputs depend on them (exact inside the
             mask; albedo is then 0 outside the mask, where the density is 0 anyway). None: with ``crop`` where
-            it pays (CPU, width >= SPARSE_MIN_WIDTH); ``crop=False`` alone is the dense whole-grid forward.
+            it pays (CPU, width >= SPARSE_MIN_WIDTH, or the mask fills < SPARSE_MAX_FILL of the crop);
+            ``crop=False`` alone is the dense whole-grid forward.
     Returns:
         :class:`FastOutput` (density, albedo, path, crop, sparse).
     """
     on_cpu = v.device.type == "cpu"
     path = choose_path(fast) if on_cpu else FP32_PATH  # the bf16 autocast here is CPU-only
-    if sparse is None:  # auto: only together with crop (crop=False is the dense whole-grid reference)
+    auto = sparse is None
+    if auto:  # auto: only together with crop (crop=False is the dense whole-grid reference)
         sparse = crop and on_cpu and model.config.width >= SPARSE_MIN_WIDTH
     sparse = bool(sparse)
     f, k = model.config.factor, v.shape[-1]
@@ -204,6 +208,8 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
     (x0, x1), (y0, y1), (z0, z1) = used or ((0, k),) * 3
     window = (..., slice(f * x0, f * x1), slice(f * y0, f * y1), slice(f * z0, f * z1))
     v_in, m_in = v[..., x0:x1, y0:y1, z0:z1], mask[window]
+    if auto and crop and on_cpu and not sparse:  # narrower nets: sparse where the mask fills little of the crop
+        sparse = float(m_in.mean()) < SPARSE_MAX_FILL
     if sparse:
         plan = SparsePlan(*(t.to(v.device) for t in sparse_plan((m_in[0, 0] > 0).cpu())))  # indices: CPU-built
         dtype = torch.bfloat16 if path == BF16_PATH else torch.float32
