@@ -3,6 +3,12 @@
     .venv/bin/python benchmarks/detailizer_speed.py              # 16^3 and 32^3 at w=8, 32^3 at w=64 (~3-5 min)
     .venv/bin/python benchmarks/detailizer_speed.py --quick      # no w=64 naive timing, no w=64 accuracy (~1 min)
     .venv/bin/python benchmarks/detailizer_speed.py --threads 2 --configs 32:64 --no-accuracy
+    .venv/bin/python benchmarks/detailizer_speed.py --threads 2 --configs 32:64 --quick   # goal row + roofline
+
+Roofline (w=64, k=32 rows): the measured bf16 peak per core of this machine (a 2048^3 GEMM and a 256 -> 256
+3^3 conv, oneDNN, GMAC per CPU second on one thread), the MACs each layer really needs -- naive = dense everywhere, fast = coarse convs on the crop + the
+sparse fine layers' rows (mask occupancy counted) -- and the fast path's time per layer (``lap`` hook of
+``sparse_forward``, CPU time), hence the fraction of peak achieved and the time the MACs alone take at peak.
 
 ``naive`` = ``det.detailize(v, fast=False, crop=False, sparse=False)``: both CNNs dense in fp32 on the whole grid.
 ``dense`` = ``det.detailize(v, sparse=False)``: the fast kernels and crop, but dense fine layers (the lever
@@ -111,6 +117,95 @@ def accuracy_worker(width: int, k: int, threads: int) -> list[dict]:
     return rows
 
 
+def peak_worker(threads: int) -> dict:
+    """Measured bf16 throughput per core (GMAC per CPU second, best of 3, one thread: robust to other jobs): a
+    2048^3 GEMM and a 3^3 conv 256 -> 256 at 16^3 (channels_last_3d), the two kernels the fast path runs (oneDNN:
+    AMX / AVX512-BF16 where present)."""
+    import torch
+    import torch.nn.functional as F
+
+    torch.set_num_threads(threads)
+    a, b = torch.randn(2048, 2048).bfloat16(), torch.randn(2048, 2048).bfloat16()
+    x = torch.randn(1, 256, 16, 16, 16).bfloat16().contiguous(memory_format=torch.channels_last_3d)
+    w = torch.randn(256, 256, 3, 3, 3).bfloat16().contiguous(memory_format=torch.channels_last_3d)
+
+    def best(fn, macs):
+        fn()
+        ts = []
+        for _ in range(3):
+            t0 = time.process_time()
+            fn()
+            ts.append(time.process_time() - t0)
+        return macs / min(ts) / 1e9
+
+    with torch.inference_mode():
+        return dict(threads=threads, gemm=best(lambda: a @ b, 2048 ** 3),
+                    conv=best(lambda: F.conv3d(x, w, padding=1), 16 ** 3 * 27 * 256 * 256))
+
+
+def roofline_worker(k: int, width: int, threads: int, category: str, repeats: int) -> dict:
+    """Per-layer MACs (naive dense vs the fast path's, mask occupancy counted) and the fast path's per-layer time."""
+    import torch
+
+    from artdeco_lite.fast import fastpath, sparse_cnn
+    from artdeco_lite.toy.shapes import simple_shape
+
+    det = _setup(width, threads)
+    v = torch.from_numpy(simple_shape(category, k).astype(np.float32))[None, None]
+    f = det.config.factor
+    dtype = torch.bfloat16 if fastpath.choose_path(None) == fastpath.BF16_PATH else torch.float32
+    with torch.inference_mode():
+        mask = det.mask(v)
+        (x0, x1), (y0, y1), (z0, z1) = fastpath.crop_box(mask, f, det.receptive_field())
+        v_in, m_in = v[..., x0:x1, y0:y1, z0:z1], mask[..., f * x0:f * x1, f * y0:f * y1, f * z0:f * z1]
+        t0 = time.process_time()
+        plan = sparse_cnn.sparse_plan(m_in[0, 0] > 0)
+        t_plan = time.process_time() - t0
+        nets = (det.G_d, det.G_a)
+        naive = [sum(x) for x in zip(*(sparse_cnn.layer_macs(n, v.shape[2:]) for n in nets))]
+        fast = [sum(x) for x in zip(*(sparse_cnn.layer_macs(n, v_in.shape[2:], plan) for n in nets))]
+        runs = []
+        for r in range(repeats + 1):  # the first is a warm-up (weight cache, oneDNN primitives)
+            lap_t = [0.0] * 9
+            for net in nets:
+                last = [time.process_time()]
+
+                def lap(i):
+                    now = time.process_time()
+                    lap_t[i] += now - last[0]
+                    last[0] = now
+
+                sparse_cnn.sparse_forward(net, v_in, plan, dtype, lap)
+            if r:
+                runs.append(lap_t)
+    return dict(naive=naive, fast=fast, secs=[float(np.median(c)) for c in zip(*runs)], plan_s=t_plan,
+                rows=[len(plan.idx5), len(plan.idx6), len(plan.idx7), len(plan.out)],
+                fill=float(m_in.mean()), crop=[x1 - x0, y1 - y0, z1 - z0], threads=threads)
+
+
+def print_roofline(roof: dict, peak: dict, fast_row: dict) -> None:
+    """The roofline table: per layer, MACs needed (naive / fast), CPU time, GMAC per CPU second, % of peak."""
+    top = max(peak["gemm"], peak["conv"])  # the measured per-core peak
+    names = [f"conv{i + 1} (coarse)" for i in range(5)] + ["convT5 (x2)", "conv6", "convT7 (x2)", "conv8 (last)"]
+    print(f"\nroofline, w={fast_row['width']} k={fast_row['k']}, both CNNs, CPU time ({roof['threads']} thread(s)); "
+          f"measured bf16 peak per core: GEMM 2048^3 {peak['gemm']:.0f}, conv3d 256->256 {peak['conv']:.0f} GMAC/s; "
+          f"crop {'x'.join(map(str, roof['crop']))} coarse voxels, mask fills {100 * roof['fill']:.0f} % of it; "
+          f"sparse rows L5/L6/L7/out {'/'.join(f'{r:,}' for r in roof['rows'])}")
+    print(f"{'layer':>14} {'naive GMAC':>10} {'fast GMAC':>9} {'fast CPU ms':>11} {'GMAC/s':>7} {'% of peak':>9} "
+          f"{'at peak ms':>10}")
+    for i, name in enumerate(names):
+        g, t = roof["fast"][i] / 1e9, max(roof["secs"][i], 1e-6)
+        print(f"{name:>14} {roof['naive'][i] / 1e9:>10.1f} {g:>9.1f} {1e3 * t:>11.0f} {g / t:>7.0f} "
+              f"{100 * g / t / top:>8.0f}% {1e3 * g / top:>10.0f}")
+    G, T = sum(roof["fast"]) / 1e9, sum(roof["secs"])
+    print(f"{'total':>14} {sum(roof['naive']) / 1e9:>10.1f} {G:>9.1f} {1e3 * T:>11.0f} {G / T:>7.0f} "
+          f"{100 * G / T / top:>8.0f}% {1e3 * G / top:>10.0f}")
+    print(f"plan {roof['plan_s']:.2f} s CPU; whole public call (fast row above) {fast_row['cpu_ms'] / 1e3:.2f} s CPU, "
+          f"{fast_row['wall_ms'] / 1e3:.2f} s wall. At the measured peak the fast path's MACs alone take "
+          f"{G / top:.2f} CPU s, i.e. >= {G / top / 2:.2f} s wall on 2 cores with perfect scaling and no other jobs "
+          f"(goal {GOAL_S:.0f} s; naive MACs at peak: {sum(roof['naive']) / 1e9 / top:.1f} CPU s)")
+
+
 def _sub(args, *worker_args) -> dict | list:
     cmd = [sys.executable, os.path.abspath(__file__), "--threads", str(args.threads), *worker_args]
     out = subprocess.run(cmd, capture_output=True, text=True)
@@ -134,11 +229,21 @@ def main(argv=None) -> int:
     ap.add_argument("--no-accuracy", action="store_true", help="skip the accuracy table on test shapes")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--accuracy-worker", help=argparse.SUPPRESS)
+    ap.add_argument("--no-roofline", action="store_true", help="skip the roofline table (w=64, k=32 rows)")
     ap.add_argument("--ref", help=argparse.SUPPRESS)
+    ap.add_argument("--peak-worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--roofline-worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
         k, w, path = args.worker.split(",")
         print(json.dumps(worker(int(k), int(w), path, args.repeats, args.threads, args.category, args.ref)))
+        return 0
+    if args.peak_worker:
+        print(json.dumps(peak_worker(args.threads)))
+        return 0
+    if args.roofline_worker:
+        k, w = map(int, args.roofline_worker.split(","))
+        print(json.dumps(roofline_worker(k, w, args.threads, args.category, args.repeats)))
         return 0
     if args.accuracy_worker:
         w, k = map(int, args.accuracy_worker.split(","))
@@ -196,6 +301,10 @@ def main(argv=None) -> int:
                   f"{r['flips']:>8.1e}")
         print("flips: fraction of the mask's fine voxels whose occupancy (density > threshold) differs, fast vs naive")
     goal = [f for *_, f in rows if f["width"] == 64 and f["k"] == 32]
+    if goal and not args.no_roofline and goal[0]["sparse"]:
+        peak = _sub(argparse.Namespace(threads=1), "--peak-worker")
+        roof = _sub(args, "--roofline-worker=32,64", f"--repeats={args.repeats}", f"--category={args.category}")
+        print_roofline(roof, peak, goal[0])
     if goal:
         t = goal[0][key] / 1e3
         print(f"\ngoal 1: w=64, 32^3 -> 128^3 in < {GOAL_S:.0f} s ({clock} time, {args.threads} thread(s)): "

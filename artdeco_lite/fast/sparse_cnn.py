@@ -26,7 +26,7 @@ import torch.nn.functional as F
 
 from ..voxels import dilate_t
 
-__all__ = ["SparsePlan", "sparse_plan", "sparse_forward"]
+__all__ = ["SparsePlan", "sparse_plan", "sparse_forward", "layer_macs"]
 
 _TAPS2 = torch.tensor([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)])  # {0,1}^3, x outermost
 _TAPS3 = torch.tensor([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)])  # 3^3 offsets
@@ -114,15 +114,17 @@ def _convT_matrix(layer: torch.nn.ConvTranspose3d) -> tuple[torch.Tensor, torch.
 
 
 def _gemm(rows: torch.Tensor, idx: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, slope: float,
-          chunk_bytes: int = 32 << 20) -> torch.Tensor:
+          chunk_bytes: int = 8 << 20) -> torch.Tensor:
     """LeakyReLU(rows[idx] @ weight + bias), gathering in chunks: (N, T) -> (N + 1, C_out), last row zero."""
     n, t = idx.shape
     out = rows.new_empty(n + 1, weight.shape[1])
     out[n] = 0
     step = max(1, chunk_bytes // (t * rows.shape[1] * rows.element_size()))
+    # one gather buffer reused by every chunk: a fresh tensor per chunk costs its page faults each time (3x slower)
+    buf = rows.new_empty(min(step, n) * t, rows.shape[1])
     for s in range(0, n, step):
         e = min(s + step, n)
-        cols = rows.index_select(0, idx[s:e].reshape(-1)).view(e - s, t * rows.shape[1])
+        cols = torch.index_select(rows, 0, idx[s:e].reshape(-1), out=buf[:(e - s) * t]).view(e - s, t * rows.shape[1])
         F.leaky_relu_(torch.addmm(bias, cols, weight, out=out[s:e]), slope)
     return out
 
@@ -149,7 +151,29 @@ def _prepared(net, dtype: torch.dtype) -> list:
     return prep
 
 
-def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype) -> torch.Tensor:
+def layer_macs(net, coarse_shape, plan: SparsePlan | None = None) -> list[int]:
+    """Multiply-accumulates of each of the nine layers of ``net`` on a coarse grid of ``coarse_shape`` (a, b, c).
+
+    ``plan=None``: the dense forward (every output voxel; a 4^3 stride-2 transposed conv counts the 8 taps that
+    reach each output, a 3^3 conv 27). With a plan: what :func:`sparse_forward` computes (the coarse convs dense,
+    then its GEMM rows: dual cells x (8 C) x (8 C'), wanted outputs x 27 C x C', and the last conv's per-tap
+    contributions of every layer-7 row)."""
+    n = 1
+    for d in coarse_shape:
+        n *= int(d)
+    convs = list(net.layers)
+    macs = [n * 27 * m.in_channels * m.out_channels for m in convs[:5]]
+    (c5i, c5o), (c6,), (c7i, c7o), (c8i, c8o) = ((convs[5].in_channels, convs[5].out_channels),
+                                                 (convs[6].out_channels,),
+                                                 (convs[7].in_channels, convs[7].out_channels),
+                                                 (convs[8].in_channels, convs[8].out_channels))
+    if plan is None:
+        return macs + [8 * n * 8 * c5i * c5o, 8 * n * 27 * c6 * c6, 64 * n * 8 * c7i * c7o, 64 * n * 27 * c8i * c8o]
+    return macs + [len(plan.idx5) * 64 * c5i * c5o, len(plan.idx6) * 27 * c6 * c6, len(plan.idx7) * 64 * c7i * c7o,
+                   (8 * len(plan.idx7) + 1) * 27 * c8i * c8o]
+
+
+def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype, lap=None) -> torch.Tensor:
     """An :class:`~artdeco_lite.networks.UpsampleCNN` evaluated only at ``plan.out`` (equal to the dense forward there).
 
     The five coarse convs run densely on ``v``; layers 5-8 as gather + GEMM over the plan's rows.
@@ -159,20 +183,26 @@ def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype) -
             outputs; dtype: torch.bfloat16 (channels_last_3d, oneDNN bf16 kernels) or torch.float32.
     Returns:
         (N8, C_out) float32 pre-activation outputs at ``plan.out``.
+        ``lap``: optional callable, called with the layer index (0..8) after each layer (for per-layer timing).
     """
+    lap = lap or (lambda i: None)
     prep = _prepared(net, dtype)
     h = v.to(dtype).contiguous(memory_format=torch.channels_last_3d if dtype == torch.bfloat16 else
                                torch.contiguous_format)
-    for layer, (w, b) in zip(net.layers[:5], prep[:5]):  # the coarse convs (dilations 1, 2, 2, 1, 1)
+    for i, (layer, (w, b)) in enumerate(zip(net.layers[:5], prep[:5])):  # the coarse convs (dilations 1,2,2,1,1)
         h = F.leaky_relu_(F.conv3d(h, w, b, padding=layer.padding, dilation=layer.dilation), net.slope)
+        lap(i)
     rows = h[0].permute(1, 2, 3, 0).reshape(-1, h.shape[1])  # (k^3, 8w): a view for channels_last
     rows = torch.cat([rows, rows.new_zeros(1, rows.shape[1])])
-    for idx, (w, b) in zip((plan.idx5, plan.idx6, plan.idx7), prep[5:8]):
+    for i, idx, (w, b) in zip((5, 6, 7), (plan.idx5, plan.idx6, plan.idx7), prep[5:8]):
         rows = _gemm(rows, idx, w, b, net.slope)
         if idx.shape[1] == 8:  # transposed conv: a dual cell's row holds its 8 output voxels
             rows = rows.view(-1, w.shape[1] // 8)
+        lap(i)
     # last conv (C_out = 1 or 3) in scatter form: contrib[r, tap] = W_tap x_r, out[p] = sum_tap contrib[row(p+tap), tap]
     w, b = prep[8]
     c_out = w.shape[1] // 27
     contrib = (rows @ w).view(-1, c_out)
-    return contrib.index_select(0, plan.idx8.view(-1)).view(-1, 27, c_out).float().sum(1) + b
+    out = contrib.index_select(0, plan.idx8.view(-1)).view(-1, 27, c_out).float().sum(1) + b
+    lap(8)
+    return out
