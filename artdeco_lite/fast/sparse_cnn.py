@@ -202,7 +202,8 @@ def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype, l
     # last conv (C_out = 1 or 3) in scatter form: contrib[r, tap] = W_tap x_r, out[p] = sum_tap contrib[row(p+tap), tap]
     w, b = prep[8]
     c_out = w.shape[1] // 27
-    contrib = (rows @ w).view(-1, c_out)
-    out = contrib.index_select(0, plan.idx8.view(-1)).view(-1, 27, c_out).float().sum(1) + b
+    contrib = (rows @ w).view(-1, c_out).T.contiguous()  # (C_out, rows * 27): 1-D gathers, not rows of 1-3
+    idx8 = plan.idx8.view(-1)
+    out = torch.stack([c.index_select(0, idx8).view(-1, 27).float().sum(1) for c in contrib], 1) + b
     lap(8)
     return out
