@@ -144,8 +144,8 @@ class CompositePacked(torch.autograd.Function):
         cs = s64.cumsum(0)
         counts = torch.bincount(ray, minlength=R)
         ends = counts.cumsum(0)  # one past each ray's last sample
-        start_cs = torch.cat([cs.new_zeros(1), cs])[ends - counts]  # cumsum before each ray's first sample
-        T = torch.exp(-(cs - s64 - start_cs[ray])).to(s.dtype)  # exclusive per-ray sum
+        start_cs = torch.cat([cs.new_zeros(1), cs]).index_select(0, ends - counts)  # before each ray's first sample
+        T = torch.exp_(start_cs.index_select(0, ray).add_(s64).sub_(cs)).to(s.dtype)  # exp(-exclusive per-ray sum)
         w = T * -torch.expm1(-s)
         op = s.new_zeros(R).index_add_(0, ray, w)
         dep = s.new_zeros(R).index_add_(0, ray, w * t)
@@ -156,14 +156,15 @@ class CompositePacked(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g_op, g_rgb, g_dep):
         color, t, ray, ends, T, w = ctx.saved_tensors
-        gw = g_op[ray] + g_dep[ray] * t  # dL/dw_i
-        g_rgb_r = g_rgb[ray]
+        gw = torch.addcmul(g_op.index_select(0, ray), g_dep.index_select(0, ray), t)  # dL/dw_i
+        g_rgb_r = g_rgb.index_select(0, ray)
         if color.shape[1]:
-            gw = gw + (g_rgb_r * color).sum(1)
-        cw = (gw * w).double().cumsum(0)
-        after = (torch.cat([cw.new_zeros(1), cw])[ends][ray] - cw).to(w.dtype)  # sum_{j > i, same ray} g_j w_j
-        g_s = gw * (T - w) - after
-        return g_s, w[:, None] * g_rgb_r, None, None, None
+            gw += (g_rgb_r * color).sum(1)
+        cw = (gw * w).double().cumsum_(0)
+        end_cw = torch.cat([cw.new_zeros(1), cw]).index_select(0, ends)
+        after = end_cw.index_select(0, ray).sub_(cw).to(w.dtype)  # sum_{j > i, same ray} g_j w_j
+        g_s = (T - w).mul_(gw).sub_(after)
+        return g_s, g_rgb_r.mul_(w[:, None]), None, None, None
 
 
 def _candidates(occ_cell, o, d, jitter, n_samples, near, far, near_o, far_o, chunk):
@@ -220,11 +221,13 @@ def march_packed(grid, o, d, jitter, n_samples, occ, chunk):
     if ray.shape[0] == 0:
         return empty
     # the kept samples, with exactly the dense path's arithmetic: t = near + (i + jitter) delta, p = o + t d
-    t = near[idx][ray] + ((i_lo[ray] + step) + jitter[idx][ray]) * delta[ray]
-    pts = o[idx][ray] + t[:, None] * d[idx][ray]
+    per_ray = torch.stack([near[idx], jitter[idx], i_lo, delta], 1).index_select(0, ray)  # one gather
+    n_r, jit_r, lo_r, delta_r = per_ray.unbind(1)
+    t = n_r + ((lo_r + step) + jit_r) * delta_r
+    pts = torch.addcmul(o[idx].index_select(0, ray), t[:, None], d[idx].index_select(0, ray))
     vals = trilinear(grid, pts) if SAMPLER == "function" else _grid_sample(grid, pts)  # (N, C)
     color = vals[:, 1:]
-    op, rgb, dep = CompositePacked.apply(vals[:, 0] * delta[ray], color, t, ray, idx.shape[0])
+    op, rgb, dep = CompositePacked.apply(vals[:, 0] * delta_r, color, t, ray, idx.shape[0])
     out_op = grid.new_zeros(R).index_copy(0, idx, op)
     out_dep = grid.new_zeros(R).index_copy(0, idx, dep)
     out_rgb = grid.new_zeros(R, 3).index_copy(0, idx, rgb) if C > 1 else None
