@@ -19,8 +19,8 @@ Paths (same shape, seeds, cameras, t and noise):
 
 Phases (CPU seconds): ``cnn_fwd`` both CNNs + mask; ``render_fwd`` the renderer calls (fields + coarse mask);
 ``prior_fwd`` the prior's CFG forward (``predict_noise_cfg``, identical in both paths); ``loss_rest`` the rest of
-``render_losses`` (cameras, encoding, SDS and mask losses); ``render_bwd`` the backward until the gradient reaches
-the CNNs' outputs (renderer + losses); ``cnn_bwd`` the rest of the backward (both CNNs); ``optimizer`` AdamW.
+``render_losses`` (cameras, encoding, SDS and mask losses); ``render_bwd`` the backward down to the renderer's
+float inputs (renderer + losses); ``cnn_bwd`` the rest of the backward (both CNNs); ``optimizer`` AdamW.
 
 The two paths' steps are interleaved (naive, fast, naive, ...) after warm-up so that load changes on a shared
 machine hit both alike. Reported: medians of process CPU time (``time.process_time``; with one thread this is the
@@ -120,8 +120,10 @@ class Run:
     def train_step(self, step: int, clock) -> dict:
         """One trainer step (as in ``train._train``); returns the per-phase times of ``clock`` (see PHASES).
 
-        The backward is split where the gradient reaches the CNNs' outputs (hooks on density and albedo):
-        before = render + losses backward, after = both CNNs' backward.
+        The backward runs in two passes, split at the renderer's float inputs: ``loss.backward(inputs=...)`` (render +
+        losses backward; the graph is retained) and then from those inputs into both CNNs. Same total work as one
+        ``loss.backward()``; one-pass timing by tensor hooks on the CNN outputs attributed ~half of the CNN
+        backward to the renderer (measured: 0.12 / 0.06 s vs 0.07 / 0.13 s two-pass).
         """
         spent = {"render_fwd": 0.0, "prior_fwd": 0.0}
         t0 = clock()
@@ -129,19 +131,19 @@ class Run:
             fields = self.model(self.v)
         t1 = clock()
         with instrumented(self.path, self.guidance, clock, spent):
-            loss, info, *_ = render_losses(fields.density.float(), fields.albedo.float(), fields.mask,
+            density, albedo = fields.density.float(), fields.albedo.float()
+            loss, info, *_ = render_losses(density, albedo, fields.mask,
                                            coarse_target(self.v, fields.mask, self.cfg), self.guidance, self.cond,
                                            self.cfg, self.sched, step, self.gen)
         t2 = clock()
-        reached = []
-        for out in (fields.density, fields.albedo):
-            out.register_hook(lambda g: reached.append(clock()))
         self.opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.backward(inputs=[density, albedo], retain_graph=True)  # render + losses
+        t_cnn = clock()
+        torch.autograd.backward([density, albedo], [density.grad, albedo.grad])  # both CNNs
+        del loss
         t3 = clock()
         self.opt.step()
         t4 = clock()
-        t_cnn = max(reached) if reached else t2
         return {"cnn_fwd": t1 - t0, "render_fwd": spent["render_fwd"], "prior_fwd": spent["prior_fwd"],
                 "loss_rest": t2 - t1 - spent["render_fwd"] - spent["prior_fwd"], "render_bwd": t_cnn - t2,
                 "cnn_bwd": t3 - t_cnn, "optimizer": t4 - t3, "loss": info["loss"]}
