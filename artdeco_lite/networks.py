@@ -45,7 +45,8 @@ class UpsampleCNN(nn.Module):
     Fully convolutional: any k works. See the module docstring for the layer layout.
     """
 
-    def __init__(self, in_channels: int = 1, out_channels: int = 1, width: int = 8, slope: float = 0.02):
+    def __init__(self, in_channels: int = 1, out_channels: int = 1, width: int = 8, slope: float = 0.02,
+                 coord_features: int = 0):
         super().__init__()
         if int(width) != width or width < 1:
             raise ValueError(f"width must be a positive integer; got {width!r}")
@@ -63,17 +64,44 @@ class UpsampleCNN(nn.Module):
         self.layers = nn.ModuleList(layers)
         self.slope = slope
         self.width, self.in_channels, self.out_channels = w, in_channels, out_channels
+        # DEPARTURE (issue 11): CoordConv-style Fourier features of the absolute fine-voxel coordinates, concatenated
+        # after the last x2 upsampling and mixed by a 1^3 conv before the output conv. The toy styles are solid
+        # textures of those coordinates; a translation-equivariant CNN on a binary grid sees a constant input deep
+        # inside a part and can only paint the mean colour there. The features give it one global texture phase.
+        self.coord_features = int(coord_features)
+        self.mix = nn.Conv3d(2 * w + 6 * self.coord_features, 2 * w, 1) if self.coord_features else None
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: (B, C_in, k, k, k) -> (B, C_out, 4k, 4k, 4k) pre-activation output."""
+    def forward(self, x: torch.Tensor, offset=(0, 0, 0)) -> torch.Tensor:
+        """x: (B, C_in, k, k, k) -> (B, C_out, 4k, 4k, 4k) pre-activation output. ``offset``: fine-voxel index of
+        x's corner in the full grid (only used by the coordinate features, for cropped inference)."""
+        n = len(self.layers)
         for i, layer in enumerate(self.layers):
             x = layer(x)
-            if i < len(self.layers) - 1:
+            if i < n - 1:
                 x = F.leaky_relu(x, self.slope, inplace=not x.requires_grad)
+            if i == n - 2 and self.mix is not None:
+                ff = fourier_coords(x.shape[2:], self.coord_features, offset, x.device).to(x.dtype)
+                x = torch.cat([x, ff.expand(x.shape[0], -1, -1, -1, -1)], 1)
+                x = F.leaky_relu(self.mix(x), self.slope)
         return x
 
     def num_params(self) -> int:
         return sum(p.numel() for p in self.parameters())
+
+
+def fourier_coords(shape, n: int, offset=(0, 0, 0), device=None) -> torch.Tensor:
+    """(1, 6n, X, Y, Z) sin/cos of 2 pi (i + 0.5) / P_j per axis, periods P_j = 4 * 2^(j/2) fine voxels."""
+    feats = []
+    periods = [4.0 * 2 ** (j / 2) for j in range(n)]
+    for axis, (size, off) in enumerate(zip(shape, offset)):
+        i = torch.arange(size, dtype=torch.float32, device=device) + off + 0.5
+        view = [1, 1, 1]
+        view[axis] = size
+        for p in periods:
+            a = (2 * torch.pi / p) * i
+            for f in (torch.sin(a), torch.cos(a)):
+                feats.append(f.view(view).expand(*shape))
+    return torch.stack(feats)[None]
 
 
 def receptive_field_of(layers) -> int:
@@ -104,6 +132,15 @@ class DetailizerConfig:
     factor: int = 4  # K / k; fixed by the two x2 transposed convs (paper: 32 -> 128)
     mask_dilate: str = "coarse"  # structure mask: paper text "coarse"; official code "fine" (stage 1) / "none" (stage 2)
     density_bias: float = 0.0  # added to G_d's logits before softplus; official: none (0.0)
+    density_activation: str = "softplus"  # "softplus" (paper) or "sigmoid": v_d = density_scale * sigmoid(G_d + b) * v_m
+    density_scale: float = 1.0  # v_d = density_scale * softplus(G_d + density_bias) * v_m (official: 1)
+    coord_features: int = 0  # DEPARTURE (issue 11): Fourier frequencies per axis of the fine coordinates; 0 = off
+    shell_bias: float = 0.0  # DEPARTURE (issue 11): subtracted from G_d's logits outside the upsampled coarse voxels
+    # (the dilation shell of v_m), so training starts from the coarse shape and SDS may still grow material there
+    solid_interior: int = 0  # DEPARTURE (issue 11): fine voxels deeper than this inside the upsampled coarse shape get
+    # density >= density_scale (sigmoid) / 50 (softplus); renders never see them, so nothing else pins them (0 = off)
+    pos_grid: int = 0  # DEPARTURE (issue 11): side K of learned world-space logit grids added to G_d / G_a (0 = off)
+    pos_grid_mode: str = "full"  # "full": K^3 grids; "triplane": sum of xy, xz, yz planes (K^2 each, generalises more)
     leaky_slope: float = 0.02  # LeakyReLU negative slope (official: 0.02)
     albedo_channels: int = 3  # RGB
 
@@ -132,8 +169,13 @@ class Detailizer(nn.Module):
         elif kwargs:
             config = dataclasses.replace(config, **kwargs)
         self.config = config
-        self.G_d = UpsampleCNN(1, 1, config.width, config.leaky_slope)
-        self.G_a = UpsampleCNN(1, config.albedo_channels, config.width, config.leaky_slope)
+        self.G_d = UpsampleCNN(1, 1, config.width, config.leaky_slope, config.coord_features)
+        self.G_a = UpsampleCNN(1, config.albedo_channels, config.width, config.leaky_slope, config.coord_features)
+        if config.pos_grid:  # learned positional embedding of the fine voxels (zero init: starts as the plain CNN)
+            g = int(config.pos_grid)
+            shape = (3, g, g) if config.pos_grid_mode == "triplane" else (g, g, g)
+            self.pos_density = nn.Parameter(torch.zeros(1, 1, *shape))
+            self.pos_albedo = nn.Parameter(torch.zeros(1, config.albedo_channels, *shape))
         self.metadata: dict = {}
         # Informational only, written after each `detailize` (never read back: with several threads they describe
         # whichever call finished last): the kernels ("bf16+channels_last" or "fp32"), the coarse crop box
@@ -147,11 +189,38 @@ class Detailizer(nn.Module):
         """Structure mask v_m (§3.1): (B, 1, k, k, k) -> (B, 1, K, K, K)."""
         return structure_mask_t(v, self.config.factor, self.config.mask_dilate)
 
-    def heads(self, v: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def heads(self, v: torch.Tensor, mask: torch.Tensor, offset=(0, 0, 0)) -> tuple[torch.Tensor, torch.Tensor]:
         """Run both networks and the output activations. v: (B,1,k,k,k) -> density (B,1,K,K,K), albedo (B,3,K,K,K)."""
-        density = F.softplus(self.G_d(v).float() + self.config.density_bias) * mask  # v_d = v'_d * v_m
-        albedo = torch.sigmoid(self.G_a(v).float())
+        act = torch.sigmoid if self.config.density_activation == "sigmoid" else F.softplus
+        d_logit, a_logit = self.G_d(v, offset).float(), self.G_a(v, offset).float()
+        if self.config.pos_grid:  # fine-voxel indices of this (possibly cropped) grid, wrapped: the grids tile space
+            idx = [(torch.arange(n, device=d_logit.device) + int(o)) % self.config.pos_grid
+                   for o, n in zip(offset, d_logit.shape[2:])]
+            d_logit = d_logit + self._pos(self.pos_density, idx)
+            a_logit = a_logit + self._pos(self.pos_albedo, idx)
+        if self.config.shell_bias:
+            up = F.interpolate(v.float(), scale_factor=self.config.factor, mode="nearest")
+            d_logit = d_logit - self.config.shell_bias * (1.0 - up)
+        density = act(d_logit + self.config.density_bias) * self.config.density_scale * mask
+        if self.config.solid_interior:
+            inner = F.interpolate(v.float(), scale_factor=self.config.factor, mode="nearest")
+            for _ in range(int(self.config.solid_interior)):  # erode by one fine voxel (3^3), outside = empty
+                inner = -F.max_pool3d(-F.pad(inner, (1,) * 6), 3, 1)
+            full = self.config.density_scale if self.config.density_activation == "sigmoid" else 50.0
+            density = torch.maximum(density, full * inner)
+        albedo = torch.sigmoid(a_logit)
         return density, albedo
+
+    def _pos(self, p: torch.Tensor, idx) -> torch.Tensor:
+        """The position grid ``p`` (1, C, G, G, G) or triplane (1, C, 3, G, G) read at the index vectors
+        ``idx`` = (ix, iy, iz) -> (1, C, X, Y, Z). Grids larger than G (k = 32 at pos_grid 64) tile periodically."""
+        ix, iy, iz = idx
+        if self.config.pos_grid_mode != "triplane":
+            return p[:, :, ix[:, None, None], iy[None, :, None], iz[None, None, :]]
+        # planes: 0 = (x, y), 1 = (x, z), 2 = (y, z), summed (a triplane, as in EG3D)
+        return (p[:, :, 0][:, :, ix[:, None], iy[None, :]][..., None]
+                + p[:, :, 1][:, :, ix[:, None], iz[None, :]][:, :, :, None, :]
+                + p[:, :, 2][:, :, iy[:, None], iz[None, :]][:, :, None, :, :])
 
     def forward(self, v: torch.Tensor) -> DetailizerOutput:
         """v: (B, 1, k, k, k) float occupancy in {0, 1} -> DetailizerOutput (density, albedo, mask) at K = 4k."""

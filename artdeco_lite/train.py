@@ -75,7 +75,7 @@ def render_losses(density, albedo, occupancy, target, guidance: Guidance, cond, 
                  background=bg, occupancy=occupancy)
     with torch.no_grad():
         m_hat = render_coarse_opacity(target, cams, H, W, n_samples=cfg.n_samples)
-    t_min, t_max = sched.t_range(step)
+    t_min, t_max = sched.t_range(step) if cfg.t_fixed is None else tuple(cfg.t_fixed)
     lam = cfg.lambda_reg_scale * sched.lambda_reg(step)  # scale: the lambda_reg ablation (Table 2)
     sds = sds_loss(cfg.sds_form, guidance, out.rgb, cond, cams.c2w.to(out.rgb.device), t_range=(t_min, t_max),
                    guidance_scale=cfg.guidance_scale, generator=gen, weighting=cfg.weighting,
@@ -204,12 +204,20 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
     guidance.to(device).eval().requires_grad_(False)
     cond = guidance.encode_prompt([cfg.prompt]).to(device)
     torch.manual_seed(cfg.seed)  # network init
-    model = Detailizer(DetailizerConfig(width=cfg.width, factor=cfg.factor, mask_dilate=cfg.mask_dilate)).to(device)
+    model = Detailizer(DetailizerConfig(width=cfg.width, factor=cfg.factor, mask_dilate=cfg.mask_dilate,
+                                        coord_features=cfg.coord_features, density_bias=cfg.density_bias,
+                                        density_scale=cfg.density_scale,
+                                        density_activation=cfg.density_activation, pos_grid=cfg.pos_grid, pos_grid_mode=cfg.pos_grid_mode,
+                                        solid_interior=cfg.solid_interior, shell_bias=cfg.shell_bias)).to(device)
     use_bf16 = use_bf16_for(cfg, device)
     layout = torch.channels_last_3d if use_bf16 and device.type == "cpu" else torch.contiguous_format
     model.to(memory_format=layout)  # oneDNN's fast bf16 kernels want channels_last_3d
     distributed.broadcast_parameters(model, ctx)  # every rank starts from rank 0's weights
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
+    groups = [{"params": list(model.G_d.parameters()), "lr": cfg.lr},
+              {"params": list(model.G_a.parameters()), "lr": cfg.lr * cfg.albedo_lr_mult}]
+    if cfg.pos_grid:
+        groups.append({"params": [model.pos_density, model.pos_albedo], "lr": cfg.pos_grid_lr, "weight_decay": 0.0})
+    opt = torch.optim.AdamW(groups, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
                             weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(distributed.rank_seed(cfg.seed, ctx))  # each rank its own shapes/cameras
     step, history = 0, []

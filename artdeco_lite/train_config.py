@@ -20,8 +20,11 @@ __all__ = ["TrainConfig", "MASK_TARGETS", "PRESETS_DIR", "preset_names", "load_c
 
 MASK_TARGETS = ("coarse", "structure_mask")
 # field types _check_types enforces where the default's type does not say it (defaults of None)
-_KINDS = {"num_threads": int, "bf16": bool, "out_dir": str, "categories": tuple, "betas": tuple, "tensorboard": bool}
-_OPTIONAL = ("num_threads", "bf16", "out_dir", "categories", "tensorboard")  # None allowed
+_KINDS = {"num_threads": int, "bf16": bool, "out_dir": str, "categories": tuple, "betas": tuple, "tensorboard": bool,
+          "t_fixed": tuple}
+_OPTIONAL = ("num_threads", "bf16", "out_dir", "categories", "tensorboard", "t_fixed")  # None allowed
+DENSITY_ACTIVATIONS = ("softplus", "sigmoid")
+POS_GRID_MODES = ("full", "triplane")
 
 
 @dataclass
@@ -34,23 +37,52 @@ class TrainConfig:
     k: int = 16  # coarse resolution (paper: 32)
     factor: int = 4  # K / k (paper: 128 / 32); fixed by the network
     width: int = 8  # detailizer width w (paper: 64)
-    mask_dilate: str = "coarse"  # structure mask v_m: paper "coarse"; official "fine" (stage 1) / "none" (stage 2)
-    steps: int = 400  # both stages (official 50k); toy config: ~0.55-0.8 s/step on 1 thread -> ~4-5 min here
-    stage1_fraction: float = 0.3  # stage-1 share of the steps (official 15k of 50k)
+    # ---- the detailizer's heads (DetailizerConfig). The paper's G_d/G_a are plain translation-equivariant CNNs on
+    # the binary coarse grid; with the toy prior they paint every shape in the style's mean colour (issue 11): deep
+    # inside a part the CNN sees a constant input, and SDS's fresh noise each step averages the texture's random
+    # phase away. The departures below, found by measurement (data/README.md, "Detailizers"), fix that at its cause.
+    pos_grid: int = 64  # DEPARTURE: learned world-space logit planes added to G_d and G_a (zero init = the plain
+    # CNN at step 0), side = K; they give the networks one shared texture phase, like the per-shape grid of the
+    # baseline but shared by all shapes (0 = off = paper). Larger grids (k = 32) tile them periodically
+    pos_grid_mode: str = "triplane"  # "triplane": three K^2 planes summed (generalises to unseen shapes better than
+    # "full", a K^3 grid: 0.72 vs 0.65 of the truth's texture on unseen cakes)
+    pos_grid_lr: float = 0.1  # Adam lr of those planes (no weight decay): a grid needs a far larger lr than weights
+    coord_features: int = 6  # DEPARTURE: sin/cos features of the fine-voxel coordinates (6 periods per axis) mixed
+    # in after the last upsampling (CoordConv); alone they do not break the symmetry (flat teal), with pos_grid they help
+    density_activation: str = "sigmoid"  # DEPARTURE: v_d = density_scale * sigmoid(G_d + bias) * v_m, bounded. The
+    # paper's softplus from 0 starts as a haze (density ~0.7) that a mask loss satisfies with low density spread
+    # through thick parts, and it runs away (the old shipped set had density p50 68-227 against the truth's 50)
+    density_scale: float = 50.0  # the bound: the toy world's truth density (opaque, above the threshold 30)
+    density_bias: float = 3.0  # logit bias: density starts at 50 * sigmoid(3) = 47.4, above the threshold 30
+    solid_interior: int = 2  # DEPARTURE: fine voxels deeper than 2 inside the upsampled coarse shape are full (50):
+    # renders never see them, so nothing pins them and they decayed into hollow shapes (0 = off = paper)
+    shell_bias: float = 6.0  # DEPARTURE: logit bias -6 in the dilation shell of v_m (outside the coarse voxels): the
+    # one-fine-voxel shell is sub-pixel at 64 px, so the mask loss cannot see it and thin parts got fattened
+    # (Strict-IoU 0.39 -> 0.65 on unseen chairs); SDS may still grow material there (0 = off = paper)
+    mask_dilate: str = "fine"  # structure mask v_m: official stage 1 "fine" (one fine voxel), so Strict-IoU < 1 is
+    # possible; paper text "coarse" (one coarse voxel: gave a hazy shell, 13% of the density outside the shape)
+    # ---- the run
+    steps: int = 800  # both stages (official 50k); ~0.6 s/step on 1 thread -> ~8 min here
+    stage1_fraction: float = 0.2  # stage-1 share of the steps (official 15k of 50k = 0.3)
     one_stage: bool = False  # ablation (Fig. "ablation_initialization"): whole set from step 0, same schedules
     render_size: int = 64  # H = W of the renders (official 64 -> 128 -> 256); encode_images resizes to the prior's
     n_samples: int = 64  # samples per ray through the [-1,1]^3 box (~1 per fine voxel at K=64)
     n_groups: int = 1  # camera groups of num_views views per step (official batch 8 = 2 groups of 4)
-    lr: float = 1e-3  # AdamW lr. DEPARTURE: official 1e-4 (50k steps); 1e-3 for a ~400-step toy run
+    lr: float = 1e-3  # AdamW lr of both CNNs. DEPARTURE: official 1e-4 (50k steps); 1e-3 for a ~800-step toy run
+    albedo_lr_mult: float = 1.0  # lr of G_a = lr * this (x5 saturated the albedo: CFG's mode seeking)
     betas: tuple[float, float] = (0.9, 0.99)  # AdamW betas (official)
     eps: float = 1e-15  # AdamW eps (official)
     weight_decay: float = 0.01  # AdamW weight decay (torch default, as threestudio leaves it)
-    guidance_scale: float = 50.0  # CFG scale s (official MVDream: 50)
+    guidance_scale: float = 7.5  # CFG scale s. DEPARTURE: official MVDream 50; with the toy prior CFG 50 gives
+    # over-saturated x0_hat (in [-11, 6] instead of [-1, 1]) and black detailizers, CFG 15 emptied thin parts
     sds_form: str = "x0"  # "x0" (Eq. (1), official) or "eps" (classic SDS)
     weighting: str = "sds"  # w(t) of the eps form: "sds", "uniform", "fantasia3d", "sigma_over_alpha"
     recon_std_rescale: float = 0.5  # x0 form: blend of the std-rescaled x0_hat (official 0.5)
-    lambda_reg_scale: float = 1.0  # ablation (Table 2): lambda_reg(step) = scale * the official schedule
-    # (1e4 -> 10 in stage 1, 1e3 -> 10 in stage 2); 0 = no mask loss, 1e-2 = "lambda_reg = 10^2"
+    t_fixed: tuple[float, float] | None = (0.02, 0.5)  # DEPARTURE: t ~ U(0.02, 0.5) every step instead of the official
+    # ramps from 0.98 (large t re-draws the texture at a new random phase every step); None = the official ramps
+    lambda_reg_scale: float = 30.0  # lambda_reg(step) = scale * the official schedule (1e4 -> 10 in stage 1,
+    # 1e3 -> 10 in stage 2); the Table 2 ablation varies it (0 = no mask loss). DEPARTURE: 30; at 1 SDS erased
+    # thin parts (the golden animal's legs, cake tiers) with the toy prior
     mask_target: str = "coarse"  # m_hat from the coarse voxels (paper) or the dilated structure mask (official)
     random_background_p: float = 0.5  # probability of one random background colour per step, else white
     seed: int = 0  # seeds the run's generator (cameras, shapes, jitter, t, noise) and the network init
@@ -91,9 +123,22 @@ class TrainConfig:
         if not self.guidance_scale >= 0:
             bad("guidance_scale", "must be >= 0")
         for name, allowed in (("sds_form", SDS_FORMS), ("weighting", WEIGHTINGS), ("mask_target", MASK_TARGETS),
-                              ("mask_dilate", DILATE_MODES)):
+                              ("mask_dilate", DILATE_MODES), ("density_activation", DENSITY_ACTIVATIONS),
+                              ("pos_grid_mode", POS_GRID_MODES)):
             if getattr(self, name) not in allowed:
                 bad(name, f"must be one of {allowed}")
+        for name in ("pos_grid", "coord_features", "solid_interior"):
+            if getattr(self, name) < 0:
+                bad(name, "must be an integer >= 0 (0 = off)")
+        if not self.density_scale > 0 or not self.pos_grid_lr > 0 or not self.albedo_lr_mult > 0:
+            raise ValueError(f"density_scale, pos_grid_lr and albedo_lr_mult must be > 0; got {self.density_scale}, "
+                             f"{self.pos_grid_lr}, {self.albedo_lr_mult}")
+        if self.shell_bias < 0:
+            bad("shell_bias", "must be >= 0 (0 = off)")
+        if self.t_fixed is not None:
+            self.t_fixed = tuple(float(x) for x in self.t_fixed)
+            if len(self.t_fixed) != 2 or not 0.0 < self.t_fixed[0] <= self.t_fixed[1] < 1.0:
+                bad("t_fixed", "must be None or (t_min, t_max) with 0 < t_min <= t_max < 1")
         if not 0.0 <= self.recon_std_rescale <= 1.0:
             bad("recon_std_rescale", "must lie in [0, 1]")
         if not 0.0 <= self.lambda_reg_scale < float("inf"):

@@ -35,8 +35,11 @@ SHIPPED = {
     "building_brick": "a brick building",
     "animal_golden": "a golden animal",
     "furniture_wooden": "a wooden piece of furniture",  # cross-category (paper §4.3): chairs + tables
+    "cake_striped": "a striped cake",
+    "table_mossy": "a mossy table",  # a geometry style (bumps and pits) on a category no other detailizer has
+    "furniture_striped": "a striped piece of furniture",  # a second cross-category detailizer (corrugated bands)
 }
-OPTIONAL = {"cake_striped": "a striped cake"}  # trained with --all or --only cake_striped
+OPTIONAL: dict[str, str] = {}  # trained only with --all or --only NAME
 ALL = {**SHIPPED, **OPTIONAL}
 # The shipped recipe is the `toy` preset (artdeco_lite/configs/toy.json, `train --config toy`): the TrainConfig
 # fields the shipped set changes from the defaults and why (CFG 7.5, mask_dilate "none", lr 3e-4, lambda_reg x 10;

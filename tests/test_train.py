@@ -36,6 +36,11 @@ def prior(size=16, cls=GainGaussian):
     return cls({PROMPT: mu}, std=0.2, num_views=4)
 
 
+# The paper's plain heads and schedules (the toy defaults' departures off), for tests about the method itself.
+PAPER_HEADS = dict(pos_grid=0, coord_features=0, density_activation="softplus", density_scale=1.0, density_bias=0.0,
+                   solid_interior=0, shell_bias=0.0, t_fixed=None, lambda_reg_scale=1.0)
+
+
 def tiny(**kw):
     base = dict(prompt=PROMPT, k=K8, width=4, render_size=16, n_samples=24, steps=4, guidance_scale=7.5,
                 checkpoint_every=0, seed=0, bf16=False)
@@ -61,7 +66,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 def test_stage1_run_lowers_mask_loss():
     # official stage-1 mask (one *fine* voxel of dilation): at k = 8 a coarse-voxel shell would be most of the shape
-    cfg = tiny(steps=25, stage1_fraction=1.0, lr=1e-2, guidance_scale=1.0, mask_dilate="fine")
+    cfg = tiny(steps=25, stage1_fraction=1.0, lr=1e-2, guidance_scale=1.0, mask_dilate="fine", **PAPER_HEADS)
     v = torch.from_numpy(simple_shape("chair", K8).astype(np.float32))[None, None]
     torch.manual_seed(cfg.seed)  # the trainer initialises the network from the same seed
     before = eval_mask_loss(Detailizer(DetailizerConfig(width=4, mask_dilate="fine")), v)

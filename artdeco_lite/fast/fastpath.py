@@ -171,6 +171,14 @@ class FastOutput(NamedTuple):
     sparse: bool  # whether the fine layers ran only where the mask's outputs depend on them
 
 
+def sparse_supported(config) -> bool:
+    """The sparse fine layers implement the paper's plain heads only (softplus density, no coordinate features,
+    position grids, shell bias or solid interior); any of those departures runs the dense crop instead."""
+    return (getattr(config, "density_activation", "softplus") == "softplus" and not getattr(config, "coord_features", 0)
+            and not getattr(config, "pos_grid", 0) and not getattr(config, "shell_bias", 0.0)
+            and not getattr(config, "solid_interior", 0) and getattr(config, "density_scale", 1.0) == 1.0)
+
+
 def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool = True,
                    sparse: bool | None = None) -> FastOutput:
     """Inference forward of a :class:`~artdeco_lite.networks.Detailizer` on one grid.
@@ -210,6 +218,8 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
     v_in, m_in = v[..., x0:x1, y0:y1, z0:z1], mask[window]
     if auto and crop and on_cpu and not sparse:  # narrower nets: sparse where the mask fills little of the crop
         sparse = float(m_in.mean()) < SPARSE_MAX_FILL
+    if not sparse_supported(model.config):
+        sparse = False  # sparse_forward knows the plain CNN only; the dense crop passes its offset to heads
     if sparse:
         plan = SparsePlan(*(t.to(v.device) for t in sparse_plan((m_in[0, 0] > 0).cpu())))  # indices: CPU-built
         dtype = torch.bfloat16 if path == BF16_PATH else torch.float32
@@ -220,7 +230,7 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
         return FastOutput(density, albedo, path, used, sparse)
     with _kernels(model, path):  # dense forward (on the crop): heads casts the logits to float
         d, a = model.heads(v_in.contiguous(memory_format=torch.channels_last_3d if path == BF16_PATH
-                                           else torch.contiguous_format), m_in)
+                                           else torch.contiguous_format), m_in, (f * x0, f * y0, f * z0))
     if used is None:
         return FastOutput(d.contiguous(), a.contiguous(), path, None, sparse)
     density[window], albedo[window] = d, a

@@ -1,0 +1,83 @@
+"""One run of the recipe search of issue 11: train a detailizer with TrainConfig overrides, then show it on unseen
+shapes next to the toy world's truth and print its detail figures.
+
+    python scripts/recipe_search.py NAME STYLE CATEGORY '{"pos_grid": 0, "coord_features": 0}'   # JSON overrides
+
+The overrides are relative to the TrainConfig defaults (the shipped recipe). Writes outputs/recipe_search/NAME/
+(run folder: config.json, metrics.jsonl, previews) and outputs/recipe_search/sheet_NAME.png: the truth row above the
+output row, 4 canonical views of 4 unseen test shapes. The failure gallery in data/results/gallery/ came from these
+runs (data/README.md lists each one's overrides); one run is ~0.6-1 s per step on one thread.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from artdeco_lite.toy.evaluation import (detail_figures, relative_detail, render_views, test_shapes,  # noqa: E402
+                                         truth_figures)
+from artdeco_lite.toy.styles import apply_style  # noqa: E402
+from artdeco_lite.toy.text import make_prompt  # noqa: E402
+from artdeco_lite.toy.toy_prior import load_toy_prior  # noqa: E402
+from artdeco_lite.toy.training import train_detailizer  # noqa: E402
+from artdeco_lite.metrics import structure_scores  # noqa: E402
+from artdeco_lite.train_config import TrainConfig  # noqa: E402
+
+OUT = REPO / "outputs" / "recipe_search"
+
+
+def sheet(rows, path: Path, title: str) -> None:
+    """rows: [(truth views (4,3,H,W), output views (4,3,H,W))] per shape -> one PNG, truth above output."""
+    from matplotlib.figure import Figure
+
+    n = 4 * len(rows)
+    fig = Figure(figsize=(0.8 * n, 1.9))
+    axes = fig.subplots(2, n, squeeze=False)
+    for s, (truth, out) in enumerate(rows):
+        for v in range(4):
+            for r, views in enumerate((truth, out)):
+                ax = axes[r, 4 * s + v]
+                ax.imshow(views[v].permute(1, 2, 0).clamp(0, 1).numpy(), interpolation="nearest")
+                ax.set_xticks([]), ax.set_yticks([])
+    axes[0, 0].set_ylabel("truth", fontsize=7), axes[1, 0].set_ylabel("output", fontsize=7)
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+
+
+def main(argv=None) -> int:
+    name, style, category, over = (argv or sys.argv[1:])[:4]
+    over = json.loads(over)
+    torch.set_num_threads(1)
+    cfg = TrainConfig(prompt=make_prompt(style, category), category=category, out_dir=str(OUT / name),
+                      checkpoint_every=0, **over)
+    t0 = time.time()
+    det = train_detailizer(cfg, load_toy_prior(), progress=True).detailizer.eval()
+    minutes = (time.time() - t0) / 60
+    rows, figs = [], []
+    for label, v in test_shapes(category, 4, cfg.k):
+        density, albedo = det.detailize(v)
+        views, opacity = render_views(density, albedo, with_opacity=True)
+        rel = relative_detail(detail_figures(density, v, views, opacity), truth_figures(style, v))
+        s = structure_scores(density, v)
+        figs.append({**rel, "strict_iou": s.strict_iou, "loose_iou": s.loose_iou,
+                     "density_p50": float(np.percentile(density[density > 0], 50)) if (density > 0).any() else 0.0})
+        rows.append((render_views(*apply_style(style, v, seed=1)), views))
+    mean = {k: round(float(np.nanmean([f[k] for f in figs])), 3) for k in figs[0]}
+    sheet(rows, OUT / f"sheet_{name}.png", f"{name}  texture {mean['texture']:.2f}  S-IoU {mean['strict_iou']:.2f}  "
+                                           f"L-IoU {mean['loose_iou']:.2f}  carved {mean['carved']:.2f} x truth")
+    print(json.dumps({"name": name, "style": style, "category": category, "overrides": over,
+                      "minutes": round(minutes, 2), **mean}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
