@@ -21,6 +21,9 @@ and from the density, they tell a style's detail from its mean colour painted on
   energy-weighted dominant period in pixels (many thin stripes ~4 px; two broad bands ~15 px);
 * :func:`carved_fraction` -- ``1 - |(v_d > 30) & up(v)| / |up(v)|``: how much of the nearest-upsampled coarse
   shape the detail removed (grooves, rounded edges, pits);
+* :func:`view_consistency` -- how much the texture energy and the mean luminance change between the canonical
+  views (a multi-view prior should give one consistent texture; a single-view one can paint each view its own way,
+  the Janus problem of Fig. 7, "ablation_diffusion_model");
 * :func:`surface_detail` -- exposed voxel faces per occupied voxel of ``v_d > 30``, relative to the same for
   ``up(v)``, minus 1: 0 for the coarse shape itself, > 0 for grooves / bumps.
 
@@ -41,7 +44,7 @@ from .voxels import downsample_max, upsample_nearest, validate_voxels
 
 __all__ = ["OCCUPANCY_THRESHOLD", "StructureScores", "binarize", "voxelize_density", "strict_iou", "loose_iou",
            "structure_scores", "TEXTURE_SIZE", "TEXTURE_SIGMA", "BAND_SIGMAS", "texture_energy", "band_energies",
-           "band_periods", "texture_period", "carved_fraction", "surface_detail", "gaussian_blur"]
+           "band_periods", "texture_period", "carved_fraction", "surface_detail", "gaussian_blur", "view_consistency"]
 
 OCCUPANCY_THRESHOLD = 30.0  # supplementary, Strict-IoU: "voxelize the density field using a threshold value of 30"
 TEXTURE_SIZE = 32  # image side the texture figures are measured at (the toy prior's resolution)
@@ -156,6 +159,11 @@ def _masked_blur(y: torch.Tensor, m: torch.Tensor, sigma: float) -> torch.Tensor
     return gaussian_blur(y * m, sigma) / gaussian_blur(m, sigma).clamp(min=1e-6)
 
 
+def _highpass(lum: torch.Tensor, inside: torch.Tensor, sigma: float) -> torch.Tensor:
+    """``Y - G_sigma * Y`` with the blur kept inside the silhouette: the texture the figures measure."""
+    return lum - _masked_blur(lum, inside, sigma)
+
+
 def texture_energy(images, opacity, size: int = TEXTURE_SIZE, sigma: float = TEXTURE_SIGMA,
                    background=1.0) -> float:
     """Texture energy of rendered views: mean over the eroded silhouette of ``(Y - G_sigma * Y)^2``.
@@ -170,8 +178,7 @@ def texture_energy(images, opacity, size: int = TEXTURE_SIZE, sigma: float = TEX
     lum, inside, core = _views(images, opacity, size, background)
     if not core.any():
         return 0.0
-    hp = lum - _masked_blur(lum, inside, sigma)
-    return float((hp[core] ** 2).mean())
+    return float((_highpass(lum, inside, sigma)[core] ** 2).mean())
 
 
 def band_periods(sigmas=BAND_SIGMAS) -> np.ndarray:
@@ -205,6 +212,23 @@ def texture_period(images, opacity, size: int = TEXTURE_SIZE, sigmas=BAND_SIGMAS
     if e.sum() <= 1e-12:
         return math.nan
     return float(np.exp((e * np.log(band_periods(sigmas))).sum() / e.sum()))
+
+
+def view_consistency(images, opacity, size: int = TEXTURE_SIZE, sigma: float = TEXTURE_SIGMA,
+                     background=1.0) -> dict:
+    """Spread of the texture across N views of one shape (e.g. the 4 canonical views), views as in
+    :func:`texture_energy`. Returns ``texture_view_cv`` = std / mean of the per-view texture energy (0 when every
+    view carries the same energy; nan when no view has any) and ``lum_view_std`` = std of the per-view mean
+    luminance over the silhouette (nan with fewer than 2 non-empty views). Lower = more consistent."""
+    lum, inside, core = _views(images, opacity, size, background)
+    hp, energy, mean_lum = _highpass(lum, inside, sigma), [], []
+    for i in range(len(lum)):  # per view: its own texture energy and mean luminance
+        if core[i].any():
+            energy.append(float((hp[i][core[i]] ** 2).mean()))
+            mean_lum.append(float(lum[i][inside[i] > 0].mean()))
+    e = np.asarray(energy)
+    cv = float(e.std() / e.mean()) if e.size and e.mean() > 1e-12 else math.nan
+    return {"texture_view_cv": cv, "lum_view_std": float(np.std(mean_lum)) if len(mean_lum) > 1 else math.nan}
 
 
 # --------------------------------------------------------------------------- geometric detail (density)

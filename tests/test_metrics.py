@@ -220,3 +220,18 @@ def test_detail_figures_of_an_empty_output_and_evaluate_detailizer_columns():
     summary = evaluation.summarize("truth", "a brick chair", rows)
     assert set(evaluation.DETAIL_KEYS) <= set(summary) and summary["texture"] == rows[0]["texture"]
     assert "texture" in evaluation.format_table([summary], evaluation.SUMMARY_COLUMNS)
+
+
+def test_view_consistency_zero_for_identical_views_and_high_for_one_textured_view():
+    from artdeco_lite.metrics import view_consistency
+
+    rng = np.random.default_rng(0)
+    op = torch.zeros(4, 1, 32, 32)
+    op[:, :, 4:28, 4:28] = 1.0
+    tex = torch.from_numpy(rng.uniform(0.2, 0.8, (1, 3, 32, 32)).astype(np.float32))
+    same = tex.expand(4, 3, 32, 32) * op + (1 - op)
+    c = view_consistency(same, op)
+    assert c["texture_view_cv"] == pytest.approx(0.0, abs=1e-6) and c["lum_view_std"] == pytest.approx(0.0, abs=1e-6)
+    janus = torch.cat([same[:1], torch.full((3, 3, 32, 32), 0.5) * op[1:] + (1 - op[1:])])  # one textured view
+    assert view_consistency(janus, op)["texture_view_cv"] > 1.5
+    assert np.isnan(view_consistency(torch.ones(4, 3, 32, 32), torch.zeros(4, 1, 32, 32))["texture_view_cv"])

@@ -13,7 +13,8 @@ import time
 import numpy as np
 import torch
 
-from ..metrics import carved_fraction, structure_scores, surface_detail, texture_energy, texture_period
+from ..metrics import (carved_fraction, structure_scores, surface_detail, texture_energy, texture_period,
+                       view_consistency)
 
 __all__ = ["test_shapes", "render_views", "render_coarse", "judge_missing", "evaluate_detailizer", "style_score",
            "render_fid", "format_table", "summarize", "TABLE_LEGEND", "SUMMARY_COLUMNS", "detail_figures",
@@ -102,9 +103,11 @@ def detail_figures(density, coarse, views: torch.Tensor, opacity: torch.Tensor) 
     """The absolute detail figures of one detailed shape (:mod:`artdeco_lite.metrics`), from its density
     (K, K, K), its coarse input (k, k, k) and its canonical views (4, 3, H, W) + opacity (4, 1, H, W)
     (:func:`render_views` with ``with_opacity``): texture_energy, texture_period (px at 32 px),
-    carved_fraction, surface_detail."""
+    carved_fraction, surface_detail, and the spread over the views (texture_view_cv, lum_view_std:
+    :func:`artdeco_lite.metrics.view_consistency`, the multi-view consistency of Fig. 7)."""
     return {"texture_energy": texture_energy(views, opacity), "texture_period": texture_period(views, opacity),
-            "carved_fraction": carved_fraction(density, coarse), "surface_detail": surface_detail(density, coarse)}
+            "carved_fraction": carved_fraction(density, coarse), "surface_detail": surface_detail(density, coarse),
+            **view_consistency(views, opacity)}
 
 
 def truth_figures(style: str, coarse, seeds=TRUTH_SEEDS, image_size: int = 64, n_samples: int = 96) -> dict:
