@@ -1,15 +1,20 @@
-"""``reproduce``: the ablation table on a tiny config with Gaussian priors (fast, deterministic), and its CLI."""
+"""``reproduce``: the claims table on a tiny config with Gaussian priors (fast, deterministic), the preset as the
+one source of every row's recipe, the claims' verdicts on hand-made payloads, progress output, and its CLI."""
 import json
 
 import numpy as np
 import pytest
 import torch
 
+from artdeco_lite.apps import reproduce
+from artdeco_lite.apps.claims import VERDICTS, claims
 from artdeco_lite.apps.cli import main
-from artdeco_lite.toy.datasets import load_coarse_dataset
+from artdeco_lite.apps.reproduce import (FORMAT, RUNS, ReproduceConfig, evaluation_sets, format_markdown, row_config,
+                                         run_reproduce, tuning_shape)
 from artdeco_lite.guidance import GaussianGuidance
-from artdeco_lite.apps.reproduce import RUNS, ReproduceConfig, evaluation_sets, format_markdown, run_reproduce
+from artdeco_lite.toy.datasets import load_coarse_dataset
 from artdeco_lite.train import TrainConfig
+from artdeco_lite.train_config import load_config
 
 PROMPT = "a wooden chair"
 
@@ -32,36 +37,66 @@ pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 def result(tmp_path_factory):
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("reproduce")
-    return out, run_reproduce(tiny(out), gaussian(4), gaussian(1), command="test")
+    return out, run_reproduce(tiny(out), gaussian(4), gaussian(1), command="test", progress=False)
 
 
-def test_table_has_every_row_with_sane_values(result):
+# ------------------------------------------------------------------ the quick table end to end
+def test_table_has_every_row_both_seeds_and_sane_values(result):
     out, payload = result
-    assert list(payload["runs"]) == [*RUNS, "toy_world_gt"] and payload["skipped"] == {}
+    assert payload["format"] == FORMAT and list(payload["runs"]) == [*RUNS, "toy_world_gt"]
+    assert payload["skipped"] == {} and payload["wall_s"] > 0
     for name, e in payload["runs"].items():
         sets = {"ood"} if name == "baseline" else {"test", "ood"}
         assert set(e["summary"]) == sets, name
+        if name != "toy_world_gt":
+            assert e["seeds"] == [0, 1] and list(e["per_seed"]) == ["0", "1"], name
         for s in e["summary"].values():
-            assert 0 <= s["strict_iou"] <= s["loose_iou"] <= 1 and 0 <= s["style"] <= 100
-            assert np.isfinite(s["render_fid"]) and s["render_fid"] >= 0
+            for key in ("strict_iou", "loose_iou", "style", "texture", "carved", "texture_view_cv", "density_p99",
+                        "render_fid"):
+                assert set(s[key]) == {"mean", "std", "n"}, key
+            assert 0 <= s["strict_iou"]["mean"] <= s["loose_iou"]["mean"] <= 1 and 0 <= s["style"]["mean"] <= 100
         if e["kind"] == "train":
-            assert e["train_s"] > 0 and e["s_per_step"] > 0 and e["summary"]["ood"]["ms"] > 0
+            assert e["train_s"]["mean"] > 0 and e["summary"]["ood"]["ms"]["mean"] > 0
     gt = payload["runs"]["toy_world_gt"]["summary"]
-    assert gt["test"]["strict_iou"] == gt["ood"]["strict_iou"] == 1.0  # the ground truth fills every coarse voxel
-    assert gt["test"]["style"] > 50  # and the judge recognises its style
-    # the ablation knobs reached the trainer: lambda_reg scaled, one stage, 4 groups of 1 view
-    final = {n: e["curves"]["lambda_reg"][-1] for n, e in payload["runs"].items() if e["kind"] == "train"}
+    assert gt["test"]["strict_iou"]["mean"] == gt["ood"]["strict_iou"]["mean"] == 1.0  # fills every coarse voxel
+    assert gt["test"]["style"]["mean"] > 50 and 0.5 < gt["test"]["texture"]["mean"] < 2  # ~ as the truth
+    # the ablation knobs reached the trainer: lambda_reg scaled, one stage, 4x the groups, the baseline's lr sweep
+    final = {n: e["per_seed"]["0"]["curves"]["lambda_reg"][-1] for n, e in payload["runs"].items()
+             if e["kind"] == "train"}
     assert final["lambda_0"] == 0 and final["lambda_1e2"] == pytest.approx(final["ours"] * 0.01)
-    assert payload["runs"]["ours"]["config"]["guidance_scale"] == 7.5  # the shipped detailizers' training set
-    assert payload["runs"]["one_stage"]["config"]["one_stage"] and payload["runs"]["single_view"]["config"]["n_groups"] == 4
+    runs = payload["runs"]
+    assert runs["one_stage"]["config"]["one_stage"] and runs["single_view"]["config"]["n_groups"] == 4
+    lr = payload["baseline_lr"]
+    assert lr["grid"] == list(reproduce.BASELINE_LR_GRID) and lr["chosen"] in lr["grid"] and runs["baseline"]["lr"] == lr["chosen"]
+    assert [c["name"] for c in payload["claims"]] == ["C1", "C2", "C3", "C4a", "C4b", "C5"]
+    assert all(c["verdict"] in VERDICTS and c["paper_ref"] and c["reason"] for c in payload["claims"])
+
+
+def test_every_row_records_the_preset_resolved(result):
+    _, payload = result
+    preset = load_config("toy")
+    assert payload["preset"]["values"] == preset
+    sized = {"steps", "width", "render_size", "n_samples"}  # the tiny run's sizes (quick) replace the preset's
+    for name, e in payload["runs"].items():
+        if name == "toy_world_gt":
+            continue
+        changed = set(RUNS[name][1]) | set(RUNS[name][2])
+        for key, value in preset.items():
+            if key not in changed | sized:
+                got = e["config"][key]
+                assert (list(got) if isinstance(got, (list, tuple)) else got) == value, (name, key)
+        TrainConfig(**e["config"])  # a complete, valid config
+    assert payload["runs"]["lambda_1e3"]["config"]["lambda_reg_scale"] == pytest.approx(preset["lambda_reg_scale"] * 0.1)
 
 
 def test_files_written(result):
     out, payload = result
-    saved = json.loads((out / "reproduce.json").read_text())
+    saved = json.loads((out / "reproduce.json").read_text())  # strict JSON: nan is null
     assert saved["runs"].keys() == payload["runs"].keys() and saved["command"] == "test"
     md = (out / "reproduce.md").read_text()
     assert all(n in md for n in payload["runs"]) and md == format_markdown(saved)
+    assert "## Claims" in md and all(f"| {c['name']} |" in md for c in payload["claims"])
+    assert [c["verdict"] for c in claims(saved)] == [c["verdict"] for c in payload["claims"]]  # same from the file
     with np.load(out / "reproduce_views.npz") as f:
         assert f["ours/ood"].shape == (4, 16, 16, 3) and f["ours/ood"].dtype == np.uint8
 
@@ -70,25 +105,127 @@ def test_only_reruns_one_row_identically_and_keeps_the_rest(result, tmp_path):
     out, payload = result
     for f in ("reproduce.json", "reproduce_views.npz"):
         (tmp_path / f).write_bytes((out / f).read_bytes())
-    again = run_reproduce(tiny(tmp_path, only=("lambda_0",)), gaussian(4), gaussian(1))
+    again = run_reproduce(tiny(tmp_path, only=("lambda_0",)), gaussian(4), gaussian(1), progress=False)
     assert list(again["runs"]) == list(payload["runs"])  # merged into the existing table, same order
-    for s in ("test", "ood"):  # same seed: the same numbers (all but the timing)
-        a, b = (dict(p["runs"]["lambda_0"]["summary"][s]) for p in (again, payload))
-        assert a.pop("ms") > 0 and b.pop("ms") > 0 and a == b
+    for s in ("test", "ood"):  # same seeds: the same numbers (all but the timing)
+        a, b = (dict(p["runs"]["lambda_0"]["per_seed"]["1"]["summary"][s]) for p in (again, payload))
+        assert a.pop("ms") > 0 and b.pop("ms") > 0 and a == pytest.approx(b, nan_ok=True)
+
+
+def test_only_refuses_an_old_format_file(tmp_path):
+    (tmp_path / "reproduce.json").write_text(json.dumps({"runs": {"ours": {}}}))  # format 1: no "format"
+    with pytest.raises(ValueError, match="older result format"):
+        run_reproduce(tiny(tmp_path, only=("ours",)), gaussian(4), gaussian(1), progress=False)
 
 
 def test_missing_single_view_prior_skips_its_row(tmp_path):
-    payload = run_reproduce(tiny(tmp_path, only=("single_view",)), gaussian(4), None, write=False)
+    payload = run_reproduce(tiny(tmp_path, only=("single_view",), seeds=(0,)), gaussian(4), None, write=False,
+                            progress=False)
     assert "single_view" in payload["skipped"] and "single_view" not in payload["runs"]
+    c4 = [c for c in payload["claims"] if c["name"] == "C4a"][0]
+    assert c4["verdict"] == "inconclusive" and "not in the table" in c4["reason"]
 
 
-def test_evaluation_sets_complex_test_and_unseen_ood():
+def test_progress_one_line_per_run_eta_and_run_time(tmp_path, capsys):
+    run_reproduce(tiny(tmp_path, only=("ours",)), gaussian(4), gaussian(1), write=False)
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.replace("\r", "\n").splitlines() if ln.strip().startswith("ours")]
+    assert len(lines) == 2 and "seed 0" in lines[0] + lines[1] and "seed 1" in lines[0] + lines[1]
+    assert "2/2" in err and "<" in err  # tqdm's count and its remaining-time estimate
+    assert "reproduce: 2 runs in" in err
+
+
+# ------------------------------------------------------------------ the preset is the only source
+def test_changing_the_preset_file_changes_every_rows_config(tmp_path, monkeypatch):
+    from artdeco_lite import train_config
+
+    data = json.loads((train_config.PRESETS_DIR / "toy.json").read_text())
+    data.update(lr=0.002, mask_dilate="coarse", lambda_reg_scale=5.0, n_groups=2, guidance_scale=12.0)
+    presets = tmp_path / "configs"
+    presets.mkdir()
+    (presets / "toy.json").write_text(json.dumps(data))
+    monkeypatch.setattr(train_config, "PRESETS_DIR", presets)
+    cfg = ReproduceConfig()  # the full run's config: no size overrides
+    for name in RUNS:
+        c = row_config(cfg, name, 1)
+        assert c["lr"] == 0.002 and c["mask_dilate"] == "coarse" and c["guidance_scale"] == 12.0 and c["seed"] == 1
+        assert c["steps"] == data["steps"] and c["width"] == data["width"]
+    assert row_config(cfg, "ours", 0)["lambda_reg_scale"] == 5.0
+    assert row_config(cfg, "lambda_1e2", 0)["lambda_reg_scale"] == pytest.approx(0.05)
+    assert row_config(cfg, "single_view", 0)["n_groups"] == 8  # 4x the preset's groups of 4 -> 1 view
+    assert row_config(ReproduceConfig(preset=str(presets / "toy.json")), "ours", 0)["lr"] == 0.002  # a file works
+
+
+# ------------------------------------------------------------------ claims on hand-made payloads
+def payload_of(rows: dict, baseline_lr=None) -> dict:
+    """rows: {run: {set: {key: [value per seed]}}} -> the parts of a payload that claims() reads."""
+    runs = {}
+    for name, sets in rows.items():
+        n = len(next(iter(next(iter(sets.values())).values())))
+        per_seed = {str(i): {"summary": {s: {k: v[i] for k, v in keys.items()} for s, keys in sets.items()}}
+                    for i in range(n)}
+        runs[name] = {"per_seed": per_seed, "train_s": {"mean": 300.0}}
+    return {"runs": runs, "skipped": {}, "baseline_lr": {"chosen": baseline_lr or 3.0}}
+
+
+def iou(s, p99=(500.0, 500.0)):
+    return {"test": {"strict_iou": list(s), "loose_iou": list(s), "density_p99": list(p99)},
+            "ood": {"strict_iou": list(s), "loose_iou": list(s), "density_p99": list(p99)}}
+
+
+def verdicts(payload):
+    return {c["name"]: c for c in claims(payload)}
+
+
+def test_claims_reproduced_beyond_twice_the_pooled_seed_std():
+    c = verdicts(payload_of({"ours": iou([0.80, 0.82]), "lambda_0": iou([0.60, 0.61]),
+                             "one_stage": iou([0.50, 0.55])}))
+    assert c["C1"]["verdict"] == c["C2"]["verdict"] == "reproduced"
+    comp = c["C1"]["numbers"][0]
+    assert comp["diff"] == pytest.approx(0.205) and comp["outcome"] == "a better" and comp["threshold"] < 0.205
+
+
+def test_claims_not_reproduced_within_noise_or_the_other_way():
+    c = verdicts(payload_of({"ours": iou([0.80, 0.90]), "lambda_0": iou([0.79, 0.88]),  # within 2x pooled std
+                             "one_stage": iou([0.95, 0.96])}))  # one stage better: the opposite
+    assert c["C1"]["verdict"] == "not reproduced" and "within" in c["C1"]["reason"]
+    assert c["C2"]["verdict"] == "not reproduced" and "other way" in c["C2"]["reason"]
+
+
+def test_claims_inconclusive_empty_grid_one_seed_ceiling_and_missing_rows():
+    c = verdicts(payload_of({"ours": iou([0.8, 0.82]), "one_stage": iou([0.0, 0.0], p99=(0.0, 12.0)),
+                             "lambda_0": iou([1.0, 1.0])}))
+    assert c["C2"]["verdict"] == "inconclusive" and "optimisation failure" in c["C2"]["reason"]  # not a win
+    assert c["C3"]["verdict"] == c["C4a"]["verdict"] == c["C5"]["verdict"] == "inconclusive"  # rows not run
+    ceiling = verdicts(payload_of({"ours": iou([1.0, 1.0]), "lambda_0": iou([1.0, 1.0])}))["C1"]
+    assert ceiling["verdict"] == "inconclusive" and "ceiling" in ceiling["reason"]  # IoU 1 by construction
+    one = verdicts(payload_of({"ours": iou([0.9]), "lambda_0": iou([0.5])}))["C1"]
+    assert one["verdict"] == "inconclusive" and "seeds" in one["reason"]
+
+
+def test_claim_c4_texture_consistency_and_c5_speed():
+    tex = lambda gap, cv: {"test": {"view_cv_gap": cv, "texture_gap": gap, "density_p99": [500.0] * 2},  # noqa: E731
+                           "ood": {"view_cv_gap": cv, "texture_gap": gap, "density_p99": [500.0] * 2,
+                                   "ms": [120.0, 130.0]}}
+    p = payload_of({"ours": tex([0.1, 0.12], [0.05, 0.06]), "single_view": tex([0.1, 0.13], [0.40, 0.45])})
+    p["runs"]["baseline"] = payload_of({"baseline": {"ood": {"ms": [2.0e5, 2.1e5]}}})["runs"]["baseline"]
+    c = verdicts(p)
+    assert c["C4a"]["verdict"] == "reproduced" and c["C4b"]["verdict"] == "not reproduced"
+    assert c["C5"]["verdict"] == "reproduced" and c["C5"]["numbers"]["speedup"] > 1000
+    slow = payload_of({"ours": {"ood": {"ms": [5e3, 5e3]}}, "baseline": {"ood": {"ms": [1e4, 1e4]}}})
+    assert verdicts(slow)["C5"]["verdict"] == "not reproduced"
+
+
+# ------------------------------------------------------------------ shapes, config, CLI
+def test_evaluation_sets_complex_test_and_unseen_ood_and_a_separate_tuning_shape():
     sets = evaluation_sets(ReproduceConfig(n_test=3, n_ood=3))
     assert len(sets["test"]) == 3 and len(sets["ood"]) == 3
     train = load_coarse_dataset("chair", 16, "train")
     for _, v in sets["ood"]:  # never in the training set
         assert not (train == v[None]).all(axis=(1, 2, 3)).any()
     assert [lab.split("legs")[0] for lab, _ in sets["ood"]] == ["6", "8", "3"]
+    _, tune = tuning_shape(ReproduceConfig())
+    assert not any((tune == v).all() for s in sets.values() for _, v in s)  # tuned off the evaluation shapes
 
 
 def test_config_validation():
@@ -96,14 +233,20 @@ def test_config_validation():
         ReproduceConfig(only=("nope",))
     with pytest.raises(ValueError, match="steps"):
         ReproduceConfig(steps=0)
+    with pytest.raises(ValueError, match="seeds"):
+        ReproduceConfig(seeds=(0, 0))
     with pytest.raises(ValueError, match="lambda_reg_scale"):
-        TrainConfig(lambda_reg_scale=-1.0)
+        ReproduceConfig(overrides={"lambda_reg_scale": -1.0})
+    with pytest.raises(FileNotFoundError, match="not found"):
+        ReproduceConfig(preset="no_such_preset")
 
 
 @pytest.mark.parametrize("argv, needle", [
     (["--only", "nope"], "--only"),
     (["--jobs", "0"], "--jobs"),
     (["--steps", "0"], "steps"),
+    (["--seeds", "a,b"], "--seeds"),
+    (["--config", "{tmp}/missing.json"], "not found"),
     (["--prior", "{tmp}/missing.pt"], "prior not found"),
     (["--jobs", "two"], "invalid int"),
     (["--set", "nope=1"], "--set"),

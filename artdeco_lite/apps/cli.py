@@ -148,7 +148,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from .reproduce import RUNS, SHIPPED_TRAIN_SET, ReproduceConfig, run_reproduce
+    from .reproduce import RUNS, ReproduceConfig, run_reproduce
     from ..train_config import TrainConfig
 
     if args.jobs < 1:
@@ -156,23 +156,29 @@ def cmd_reproduce(args) -> int:
     only = tuple(n for n in args.only.split(",") if n) if args.only else None
     if only is not None and (not only or any(n not in RUNS for n in only)):
         raise UsageError(f"--only takes run names from {list(RUNS)} (comma-separated); got {args.only!r}")
+    try:
+        seeds = tuple(int(x) for x in args.seeds.split(",")) if args.seeds else None
+    except ValueError:
+        raise UsageError(f"--seeds takes comma-separated integers, e.g. 0,1; got {args.seeds!r}") from None
     kw = {k: v for k, v in (("steps", args.steps), ("baseline_steps", args.baseline_steps), ("out", args.out),
-                            ("prior", args.prior)) if v is not None}
-    train_set = {**SHIPPED_TRAIN_SET, **_config_overrides(args.set, TrainConfig)}
-    TrainConfig(**train_set)  # a bad value fails here, before any work
+                            ("prior", args.prior), ("preset", args.config), ("seeds", seeds),
+                            ("baseline_lr", args.baseline_lr)) if v is not None}
+    overrides = _config_overrides(args.set, TrainConfig)  # on top of the preset; checked with it below
     if args.prior is not None and Path(args.prior).is_file():
         from ..toy.toy_prior import load_toy_prior
 
         load_toy_prior(args.prior)  # an unreadable prior: one error line now, not a traceback from a worker
-    cfg = (ReproduceConfig.quick if args.quick else ReproduceConfig)(only=only, jobs=args.jobs, train_set=train_set,
-                                                                     **kw)
+    cfg = (ReproduceConfig.quick if args.quick else ReproduceConfig)(only=only, jobs=args.jobs, overrides=overrides,
+                                                                     **kw)  # a bad preset / value: ValueError now
     command = "python -m artdeco_lite reproduce" + "".join(
-        f" {flag} {val}" for flag, val in (("--only", args.only), ("--jobs", args.jobs), ("--steps", args.steps),
-                                           ("--baseline-steps", args.baseline_steps), ("--out", args.out),
+        f" {flag} {val}" for flag, val in (("--config", args.config), ("--seeds", args.seeds), ("--only", args.only),
+                                           ("--jobs", args.jobs), ("--steps", args.steps),
+                                           ("--baseline-steps", args.baseline_steps),
+                                           ("--baseline-lr", args.baseline_lr), ("--out", args.out),
                                            ("--prior", args.prior))
         if val is not None) + "".join(f" --set {p}" for p in args.set or ()) + (" --quick" if args.quick else "")
-    run_reproduce(cfg, command=command)
-    print(f"wrote {Path(cfg.out) / 'reproduce.json'} and reproduce.md")
+    payload = run_reproduce(cfg, command=command)
+    print(f"wrote {Path(cfg.out) / 'reproduce.json'} and reproduce.md (run time {payload['wall_s'] / 60:.1f} min)")
     print((Path(cfg.out) / "reproduce.md").read_text())
     return 0
 
@@ -235,17 +241,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true", help="one shape per detailizer and a very short live run")
     s.set_defaults(func=cmd_demo)
 
-    s = sub.add_parser("reproduce", help="the ablation table of the toy world (lambda_reg, one/two-stage, baseline, "
+    s = sub.add_parser("reproduce", help="the paper's claims in the toy world (lambda_reg, one/two-stage, baseline, "
                                          "single/multi-view prior, speed) -> data/results/reproduce.json")
     s.add_argument("--quick", action="store_true", help="tiny version (< 1 min; writes outputs/reproduce_quick/)")
+    s.add_argument("--config", default=None, metavar="FILE|PRESET",
+                   help="the recipe of every row: a preset or JSON file of TrainConfig fields (default toy, the "
+                        "shipped detailizers' recipe)")
+    s.add_argument("--seeds", default=None, help="comma-separated seeds, every row once per seed (default 0,1)")
     s.add_argument("--only", default=None, help="comma-separated run names; replaces them in an existing result")
     s.add_argument("--jobs", type=int, default=1, help="parallel worker processes (1 thread each; default 1)")
-    s.add_argument("--steps", type=int, default=None, help="SDS steps per training run (default 300; quick 4)")
-    s.add_argument("--baseline-steps", type=int, default=None, help="per-shape baseline steps (default 300; quick 4)")
+    s.add_argument("--steps", type=int, default=None, help="SDS steps per training run (default: the preset's; "
+                   "quick 4)")
+    s.add_argument("--baseline-steps", type=int, default=None, help="per-shape baseline steps (default: = steps)")
+    s.add_argument("--baseline-lr", type=float, default=None, help="the baseline's Adam lr (default: the best of "
+                   "the sweep reproduce.BASELINE_LR_GRID on a tuning shape)")
     s.add_argument("--out", default=None, help="result folder (default data/results; quick outputs/reproduce_quick)")
     s.add_argument("--prior", default=None, help="multi-view toy prior (default data/toy_prior/toy_prior.pt)")
-    s.add_argument("--set", action="append", metavar="FIELD=VALUE", help="TrainConfig override of every row (on top "
-                   "of the shipped set's guidance_scale=7.5 mask_dilate=none), e.g. --set guidance_scale=50")
+    s.add_argument("--set", action="append", metavar="FIELD=VALUE", help="TrainConfig override of every row on top "
+                   "of the preset, e.g. --set guidance_scale=50 (recorded in the result)")
     s.set_defaults(func=cmd_reproduce)
     return p
 
