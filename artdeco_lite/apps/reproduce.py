@@ -35,6 +35,9 @@ import torch
 
 from ..checkpointing import atomic_savez, atomic_write_text, check_writable_dir
 from ..paths import data_path, output_dir
+from .claims import claims
+from .reproduce_report import COLUMNS, format_markdown, table_rows
+from .reproduce_scores import entries, previous_result, reference, run_job, sweep_summary
 
 __all__ = ["ReproduceConfig", "RUNS", "RESULTS_DIR", "FORMAT", "BASELINE_LR_GRID", "run_reproduce",
            "evaluation_sets", "row_config", "tuning_shape", "table_rows", "format_markdown", "COLUMNS", "claims"]
@@ -170,8 +173,6 @@ def _jobs(cfg: ReproduceConfig, names, sets: dict, priors: tuple, baseline_lr: f
 
 def _execute(jobs: list[dict], workers: int):
     """Yield (index, result) as jobs finish: in this process for 1 worker, else in spawned processes."""
-    from .reproduce_scores import run_job
-
     if workers == 1:
         yield from ((i, run_job(j)) for i, j in enumerate(jobs))
         return
@@ -209,8 +210,7 @@ def run_reproduce(cfg: ReproduceConfig, guidance=None, guidance_1view=None, comm
     ``guidance`` / ``guidance_1view`` replace the prior files (tests: GaussianGuidance or an untrained prior).
     With ``cfg.only`` the named runs replace theirs in an existing ``reproduce.json`` (format 2) in ``cfg.out``.
     """
-    from .claims import claims
-    from .reproduce_scores import entries, previous_result, reference, sweep_summary
+    from ..train_config import PRESETS_DIR, load_config, preset_names
 
     out = Path(cfg.out)
     old, views = previous_result(out) if cfg.only else ({}, {})  # before any work: a bad file fails now
@@ -241,8 +241,6 @@ def run_reproduce(cfg: ReproduceConfig, guidance=None, guidance_1view=None, comm
     new, new_views = entries(done[-1], ref)
     runs.update(new)
     views.update(new_views)
-    from ..train_config import PRESETS_DIR, load_config, preset_names
-
     wall = time.time() - t_start
     payload = {"format": FORMAT, "prompt": cfg.prompt, "command": command or "python -m artdeco_lite reproduce",
                "settings": dataclasses.asdict(cfg),
@@ -278,7 +276,3 @@ def _finite(x):
 
 def _utc(t: float | None = None) -> str:
     return time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(t))
-
-
-from .claims import claims  # noqa: E402  (re-exported: reproduce.claims)
-from .reproduce_report import COLUMNS, format_markdown, table_rows  # noqa: E402

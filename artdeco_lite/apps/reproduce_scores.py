@@ -104,7 +104,7 @@ def _relative(row: dict, truth: dict) -> dict:
 
     f = row["figures"]
     rel = relative_detail(f, truth)
-    return {**{k: v for k, v in row.items()}, **rel, "texture_view_cv": f["texture_view_cv"],
+    return {**row, **rel, "texture_view_cv": f["texture_view_cv"],
             "lum_view_std": f["lum_view_std"], "view_cv_gap": abs(f["texture_view_cv"] - truth["texture_view_cv"]),
             "texture_gap": abs(rel["texture"] - 1.0)}  # C4: closer to the truth's spread / texture is better
 
@@ -149,8 +149,7 @@ def entries(results: list[dict], ref: dict) -> tuple[dict, dict]:
                 summary[s]["render_fid"] = render_fid(a, b) if r["kind"] != "reference" else 0.0
             train = r["kind"] == "train"
             per_seed[str(seed)] = {
-                "summary": summary, "per_shape": {s: [{k: v for k, v in x.items()} for x in rows]
-                                                  for s, rows in r["rows"].items()},
+                "summary": summary, "per_shape": {s: [dict(x) for x in rows] for s, rows in r["rows"].items()},
                 "train_s": r["wall_s"] if train else None, "wall_s": r["wall_s"], "eval_s": r["eval_s"],
                 "s_per_step": r["wall_s"] / r["config"]["steps"] if train else None, "curves": r["curves"]}
         first = by_seed[min(by_seed)]
@@ -180,7 +179,7 @@ def sweep_summary(results: list[dict]) -> dict:
         scores.append({"lr": r["lr"], "strict_iou": m["strict_iou"], "loose_iou": m["loose_iou"], "style": m["style"],
                        "density_p99": m["density_p99"], "score": float(crit)})
     best = max(scores, key=lambda s: (s["score"], -s["lr"]))
-    (tune, [m0]), = results[0]["rows"].items()
+    (_, [m0]), = results[0]["rows"].items()
     return {"grid": [s["lr"] for s in scores], "tuning_shape": m0["label"], "seed": results[0]["seed"],
             "steps": len(results[0]["curves"]["sds"]), "criterion": SWEEP_CRITERION, "scores": scores,
             "chosen": best["lr"]}
