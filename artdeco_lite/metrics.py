@@ -181,6 +181,15 @@ def texture_energy(images, opacity, size: int = TEXTURE_SIZE, sigma: float = TEX
     return float((_highpass(lum, inside, sigma)[core] ** 2).mean())
 
 
+SPECKLE_SIZE, SPECKLE_SIGMA = 64, 0.6  # px: the 1-2 px band of a 64 px render of a 64^3 grid (one fine voxel ~1 px)
+
+
+def speckle_energy(images, opacity, size: int = SPECKLE_SIZE, sigma: float = SPECKLE_SIGMA, background=1.0) -> float:
+    """:func:`texture_energy` in the finest band a 64 px render shows (features of 1-2 fine voxels), which the
+    prior at 32 px cannot see: per-voxel noise ("speckle") scores high here, a smooth or flat surface ~0."""
+    return texture_energy(images, opacity, size=size, sigma=sigma, background=background)
+
+
 def band_periods(sigmas=BAND_SIGMAS) -> np.ndarray:
     """Peak period (px) of each DoG band ``G_a - G_b`` for consecutive sigmas: the period where its response
     ``exp(-2 pi^2 a^2 f^2) - exp(-2 pi^2 b^2 f^2)`` peaks, ``1 / f = pi sqrt(2 (b^2 - a^2) / ln(b^2 / a^2))``. (B,)"""

@@ -76,6 +76,9 @@ def evaluate(path: Path, n_shapes: int = EVAL_SHAPES) -> dict:
     t0 = time.perf_counter()
     rows = evaluate_detailizer(det, shapes, meta["prompt"])
     mean = summarize(path.stem, meta["prompt"], rows)
+    inside = [d[d > 0] for d in (det.detailize(v)[0] for _, v in shapes)]  # the density where the mask allows it
+    density = {f"p{q}": round(float(np.mean([np.percentile(d, q) if d.size else 0.0 for d in inside])), 2)
+               for q in (10, 50, 99)}
     keys = ("strict_iou", "loose_iou", "style", *DETAIL_KEYS)
     return {"n_shapes": len(rows), "split": "test", "categories": cats,
             **{k: round(mean[k], 4) for k in keys + ("ms",)},
@@ -83,6 +86,8 @@ def evaluate(path: Path, n_shapes: int = EVAL_SHAPES) -> dict:
                                               "twins and 'untextured', chance 9.1"),
             "detail_note": "texture / scale / carved / detail: output / toy-world truth (mean of seeds 0, 1) for the same shape",
             "ms_note": "one detailization k^3 -> (4k)^3, 1 torch thread, mean over the shapes",
+            "density": density, "density_note": "percentiles of the density inside the mask, mean over the shapes; "
+                                                 "the toy truth is 0 or 50",
             "eval_wall_s": round(time.perf_counter() - t0, 1),
             "per_shape": [{k: (round(float(r[k]), 4) if k != "label" else r[k])
                            for k in ("label",) + keys + ("ms",)} for r in rows],
@@ -118,10 +123,11 @@ def worker(args) -> int:
     cmd += ["--steps", str(args.steps)] if args.steps is not None else []
     cmd += ["--prior", args.prior] if args.prior else []
     cmd += set_args(args)
-    print("python -m artdeco_lite " + " ".join(f'"{c}"' if " " in c else c for c in cmd), flush=True)
-    rc = cli_main(cmd)
-    if rc:
-        return rc
+    if not getattr(args, "evaluate_only", False):
+        print("python -m artdeco_lite " + " ".join(f'"{c}"' if " " in c else c for c in cmd), flush=True)
+        rc = cli_main(cmd)
+        if rc:
+            return rc
     ev = evaluate(path)
     det = Detailizer.load(path)
     det.save(path, eval={k: v for k, v in ev.items() if k != "per_shape"}, command=args.command_line)
@@ -136,6 +142,13 @@ def worker(args) -> int:
     print(f"{name}: strict {ev['strict_iou']:.3f} loose {ev['loose_iou']:.3f} style {ev['style']:.1f} "
           f"{ev['ms']:.0f} ms, trained in {record['wall_time_s']:.0f} s -> {path}", flush=True)
     return 0
+
+
+def _training_command(path: Path) -> str:
+    """The command stored in a trained checkpoint's metadata (for re-evaluations), or ""."""
+    from artdeco_lite.networks import Detailizer
+
+    return str(Detailizer.load(path).metadata.get("command") or "") if path.is_file() else ""
 
 
 # --------------------------------------------------------------------------- the launcher
@@ -172,17 +185,22 @@ def launch(names, args, command_line: str) -> int:
 
 def summary_table(out_dir: Path, names) -> str:
     """Markdown table of the runs' ``<name>.json`` records (for data/README.md)."""
-    lines = ["| detailizer | prompt | training shapes | steps | seed | train wall s | Strict-IoU | Loose-IoU | "
-             "style | ms / shape | size |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| detailizer | prompt | training shapes | steps | train wall s | Strict-IoU | Loose-IoU | style | "
+             "texture | scale | carved | detail | density p50 / p99 | ms / shape | size |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name in names:
         p = out_dir / f"{name}.json"
         if not p.is_file():
             continue
         r = json.loads(p.read_text())
         e = r["eval"]
+        fig = " | ".join("n/a" if e.get(k) is None or e[k] != e[k] else f"{e[k]:.2f}"
+                         for k in ("texture", "scale", "carved", "detail"))
+        dens = e.get("density") or {}
         lines.append(f"| {name} | {r['prompt']} | {' + '.join(r['categories'])} (k={r['k']}) | {r['steps']} | "
-                     f"{r['seed']} | {r['wall_time_s']:.0f} | {e['strict_iou']:.3f} | {e['loose_iou']:.3f} | "
-                     f"{e['style']:.1f} | {e['ms']:.0f} | {r['bytes'] / 1e3:.0f} kB |")
+                     f"{r['wall_time_s']:.0f} | {e['strict_iou']:.3f} | {e['loose_iou']:.3f} | "
+                     f"{e['style']:.1f} | {fig} | {dens.get('p50', float('nan')):.0f} / {dens.get('p99', float('nan')):.0f} | "
+                     f"{e['ms']:.0f} | {r['bytes'] / 1e3:.0f} kB |")
     return "\n".join(lines)
 
 
@@ -214,6 +232,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE",
                     help=f"override a TrainConfig field on top of the {PRESET!r} preset (repeatable)")
     ap.add_argument("--summary", action="store_true", help="only print the table of the existing <name>.json")
+    ap.add_argument("--evaluate-only", action="store_true",
+                    help="re-evaluate the trained <name>.pt in --out-dir (and rewrite <name>.json) without training")
     ap.add_argument("--worker", choices=sorted(ALL), help=argparse.SUPPRESS)
     ap.add_argument("--command-line", default="", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -225,6 +245,14 @@ def main(argv=None) -> int:
         return 0
     if args.jobs < 1:
         ap.error("--jobs must be >= 1")
+    if args.evaluate_only:  # one after the other, in this process; the record keeps the training command
+        for name in names:
+            args.worker = name
+            args.command_line = args.command_line or _training_command(Path(args.out_dir) / f"{name}.pt")
+            if worker(args):
+                return 1
+        print(summary_table(Path(args.out_dir), names))
+        return 0
     command_line = "python scripts/train_detailizers.py " + " ".join(argv if argv is not None else sys.argv[1:])
     if args.untrained_prior:
         Path(args.run_root).mkdir(parents=True, exist_ok=True)

@@ -235,3 +235,19 @@ def test_view_consistency_zero_for_identical_views_and_high_for_one_textured_vie
     janus = torch.cat([same[:1], torch.full((3, 3, 32, 32), 0.5) * op[1:] + (1 - op[1:])])  # one textured view
     assert view_consistency(janus, op)["texture_view_cv"] > 1.5
     assert np.isnan(view_consistency(torch.ones(4, 3, 32, 32), torch.zeros(4, 1, 32, 32))["texture_view_cv"])
+
+
+@pytest.mark.parametrize("style", ["golden", "wooden"])
+def test_speckle_separates_per_voxel_noise_from_the_truth_and_flat_colour(style):
+    """The texture figure at 32 px cannot see per-voxel noise (the prior cannot either); speckle, in the 1-2 px
+    band of the 64 px views, can: the truth at another phase ~1, flat colour ~0, truth + per-voxel noise >> 1."""
+    evaluation, styles, v = _toy()
+    truth = evaluation.truth_figures(style, v)
+    d, a = styles.apply_style(style, v, seed=2)
+    other = _relative(evaluation, d, a, v, truth)
+    assert 0.6 < other["speckle"] < 1.6, other
+    flat = _relative(evaluation, d, np.broadcast_to(a[d > 0].mean(0), a.shape).copy(), v, truth)
+    assert flat["speckle"] < 0.1, flat
+    rng = np.random.default_rng(0)
+    noisy = np.clip(a + rng.normal(0, 0.15, a.shape[:3] + (1,)), 0, 1).astype(np.float32)  # per-voxel brightness
+    assert _relative(evaluation, d, noisy, v, truth)["speckle"] > 2.5

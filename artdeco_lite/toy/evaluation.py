@@ -13,7 +13,8 @@ import time
 import numpy as np
 import torch
 
-from ..metrics import (carved_fraction, structure_scores, surface_detail, texture_energy, texture_period,
+from ..metrics import (carved_fraction, speckle_energy, structure_scores, surface_detail, texture_energy,
+                       texture_period,
                        view_consistency)
 
 __all__ = ["test_shapes", "render_views", "render_coarse", "judge_missing", "evaluate_detailizer", "style_score",
@@ -96,7 +97,7 @@ def render_coarse(voxels, size: int = 64, n_samples: int = 96) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- detail relative to the truth
-DETAIL_KEYS = ("texture", "scale", "carved", "detail")  # relative_detail's keys (evaluate_detailizer's columns)
+DETAIL_KEYS = ("texture", "scale", "carved", "detail", "speckle")  # relative_detail's keys (evaluate_detailizer's columns)
 
 
 def detail_figures(density, coarse, views: torch.Tensor, opacity: torch.Tensor) -> dict:
@@ -106,6 +107,7 @@ def detail_figures(density, coarse, views: torch.Tensor, opacity: torch.Tensor) 
     carved_fraction, surface_detail, and the spread over the views (texture_view_cv, lum_view_std:
     :func:`artdeco_lite.metrics.view_consistency`, the multi-view consistency of Fig. 7)."""
     return {"texture_energy": texture_energy(views, opacity), "texture_period": texture_period(views, opacity),
+            "speckle_energy": speckle_energy(views, opacity),
             "carved_fraction": carved_fraction(density, coarse), "surface_detail": surface_detail(density, coarse),
             **view_consistency(views, opacity)}
 
@@ -136,14 +138,17 @@ def relative_detail(figures: dict, truth: dict) -> dict:
     * scale = texture period ratio (> 1: coarser than the truth, e.g. two broad bands for many thin
       stripes; only meaningful where texture is not ~0);
     * carved = carved-fraction ratio (0 for the full upsampled coarse shape);
-    * detail = surface-detail ratio.
+    * detail = surface-detail ratio;
+    * speckle = energy in the 1-2 px band of the 64 px views (per-voxel noise the prior at 32 px cannot see);
+      > 1 is noisier than the truth.
     carved and detail are nan for styles whose truth does not change geometry (ratio to 0), as is scale for
     outputs with no texture energy at all.
     """
     return {"texture": _ratio(figures["texture_energy"], truth["texture_energy"]),
             "scale": _ratio(figures["texture_period"], truth["texture_period"]),
             "carved": _ratio(figures["carved_fraction"], truth["carved_fraction"], 1e-3),
-            "detail": _ratio(figures["surface_detail"], truth["surface_detail"], 1e-3)}
+            "detail": _ratio(figures["surface_detail"], truth["surface_detail"], 1e-3),
+            "speckle": _ratio(figures["speckle_energy"], truth["speckle_energy"])}
 
 
 # --------------------------------------------------------------------------- evaluation
