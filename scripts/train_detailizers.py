@@ -186,8 +186,8 @@ def launch(names, args, command_line: str) -> int:
 def summary_table(out_dir: Path, names) -> str:
     """Markdown table of the runs' ``<name>.json`` records (for data/README.md)."""
     lines = ["| detailizer | prompt | training shapes | steps | train wall s | Strict-IoU | Loose-IoU | style | "
-             "texture | scale | carved | detail | density p50 / p99 | ms / shape | size |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "texture | scale | carved | detail | speckle | density p50 / p99 | ms / shape | size |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name in names:
         p = out_dir / f"{name}.json"
         if not p.is_file():
@@ -195,7 +195,7 @@ def summary_table(out_dir: Path, names) -> str:
         r = json.loads(p.read_text())
         e = r["eval"]
         fig = " | ".join("n/a" if e.get(k) is None or e[k] != e[k] else f"{e[k]:.2f}"
-                         for k in ("texture", "scale", "carved", "detail"))
+                         for k in ("texture", "scale", "carved", "detail", "speckle"))
         dens = e.get("density") or {}
         lines.append(f"| {name} | {r['prompt']} | {' + '.join(r['categories'])} (k={r['k']}) | {r['steps']} | "
                      f"{r['wall_time_s']:.0f} | {e['strict_iou']:.3f} | {e['loose_iou']:.3f} | "
