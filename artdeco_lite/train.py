@@ -43,7 +43,7 @@ from .train_config import TrainConfig
 from .voxels import upsample_nearest_t, validate_voxels
 
 __all__ = ["TrainConfig", "TrainResult", "TrainingInterrupted", "train_detailizer", "render_losses", "coarse_target",
-           "save_preview", "use_bf16_for"]
+           "save_preview", "use_bf16_for", "detailizer_config", "make_optimizer"]
 logger = logging.getLogger(__name__)
 
 class TrainResult(NamedTuple):
@@ -106,6 +106,26 @@ def save_preview(path, rgb: torch.Tensor, opacity: torch.Tensor, coarse_opacity:
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
+
+
+# ----------------------------------------------------------------------------------------- the model and optimiser
+def detailizer_config(cfg: TrainConfig) -> DetailizerConfig:
+    """The detailizer a run trains (§3.1, with the config's named departures: position planes, coordinate
+    features, bounded density, solid interior, shell bias)."""
+    return DetailizerConfig(width=cfg.width, factor=cfg.factor, mask_dilate=cfg.mask_dilate,
+                            coord_features=cfg.coord_features, density_bias=cfg.density_bias,
+                            density_scale=cfg.density_scale, density_activation=cfg.density_activation,
+                            pos_grid=cfg.pos_grid, pos_grid_mode=cfg.pos_grid_mode,
+                            solid_interior=cfg.solid_interior, shell_bias=cfg.shell_bias)
+
+
+def make_optimizer(model: Detailizer, cfg: TrainConfig) -> torch.optim.AdamW:
+    """AdamW over G_d (lr), G_a (lr * albedo_lr_mult) and the position planes (pos_grid_lr, no weight decay)."""
+    groups = [{"params": list(model.G_d.parameters()), "lr": cfg.lr},
+              {"params": list(model.G_a.parameters()), "lr": cfg.lr * cfg.albedo_lr_mult}]
+    if cfg.pos_grid:
+        groups.append({"params": [model.pos_density, model.pos_albedo], "lr": cfg.pos_grid_lr, "weight_decay": 0.0})
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps, weight_decay=cfg.weight_decay)
 
 
 # ----------------------------------------------------------------------------------------- the run
@@ -204,21 +224,12 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
     guidance.to(device).eval().requires_grad_(False)
     cond = guidance.encode_prompt([cfg.prompt]).to(device)
     torch.manual_seed(cfg.seed)  # network init
-    model = Detailizer(DetailizerConfig(width=cfg.width, factor=cfg.factor, mask_dilate=cfg.mask_dilate,
-                                        coord_features=cfg.coord_features, density_bias=cfg.density_bias,
-                                        density_scale=cfg.density_scale,
-                                        density_activation=cfg.density_activation, pos_grid=cfg.pos_grid, pos_grid_mode=cfg.pos_grid_mode,
-                                        solid_interior=cfg.solid_interior, shell_bias=cfg.shell_bias)).to(device)
+    model = Detailizer(detailizer_config(cfg)).to(device)
     use_bf16 = use_bf16_for(cfg, device)
     layout = torch.channels_last_3d if use_bf16 and device.type == "cpu" else torch.contiguous_format
     model.to(memory_format=layout)  # oneDNN's fast bf16 kernels want channels_last_3d
     distributed.broadcast_parameters(model, ctx)  # every rank starts from rank 0's weights
-    groups = [{"params": list(model.G_d.parameters()), "lr": cfg.lr},
-              {"params": list(model.G_a.parameters()), "lr": cfg.lr * cfg.albedo_lr_mult}]
-    if cfg.pos_grid:
-        groups.append({"params": [model.pos_density, model.pos_albedo], "lr": cfg.pos_grid_lr, "weight_decay": 0.0})
-    opt = torch.optim.AdamW(groups, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
-                            weight_decay=cfg.weight_decay)
+    opt = make_optimizer(model, cfg)
     gen = torch.Generator().manual_seed(distributed.rank_seed(cfg.seed, ctx))  # each rank its own shapes/cameras
     step, history = 0, []
     if resume:

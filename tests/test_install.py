@@ -25,7 +25,8 @@ def test_the_package_list_names_every_subpackage_and_data_folder():
     """pyproject lists packages explicitly (data/ is mapped in): a new subpackage or data folder must be added."""
     listed = set(PYPROJECT["tool"]["setuptools"]["packages"])
     code = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "artdeco_lite").rglob("__init__.py")}
-    data = {"artdeco_lite.data"} | {f"artdeco_lite.data.{d.name}" for d in (ROOT / "data").iterdir() if d.is_dir()}
+    data = {"artdeco_lite.data"} | {"artdeco_lite.data." + ".".join(d.relative_to(ROOT / "data").parts)
+                                    for d in (ROOT / "data").rglob("*") if d.is_dir()}  # nested too (results/gallery)
     data |= {".".join(d.relative_to(ROOT).parts) for d in (ROOT / "artdeco_lite").rglob("*")  # e.g. configs/
              if d.is_dir() and d.name != "__pycache__" and not (d / "__init__.py").exists()}
     assert listed == code | data, f"missing: {sorted(code | data - listed)}; extra: {sorted(listed - code - data)}"

@@ -86,7 +86,8 @@ def test_every_row_records_the_preset_resolved(result):
                 got = e["config"][key]
                 assert (list(got) if isinstance(got, (list, tuple)) else got) == value, (name, key)
         TrainConfig(**e["config"])  # a complete, valid config
-    assert payload["runs"]["lambda_1e3"]["config"]["lambda_reg_scale"] == pytest.approx(preset["lambda_reg_scale"] * 0.1)
+    assert payload["runs"]["lambda_1e3"]["config"]["lambda_reg_scale"] == pytest.approx(
+        payload["runs"]["ours"]["config"]["lambda_reg_scale"] * 0.1)  # the preset's value (or the default) x 0.1
 
 
 def test_files_written(result):

@@ -102,7 +102,8 @@ def test_two_stages_and_one_stage_ablation():
     _, hist = train_detailizer(tiny(steps=4, stage1_fraction=0.5), prior(), shapes=SHAPES, progress=False)
     assert [h["stage"] for h in hist] == [1, 1, 2, 2]
     assert hist[0]["shape"] == -1 and all(0 <= h["shape"] < len(SHAPES) for h in hist[2:])
-    assert hist[2]["lambda_reg"] == 1000.0  # stage 2 restarts lambda at the official 1000
+    scale = tiny().lambda_reg_scale
+    assert hist[2]["lambda_reg"] == pytest.approx(1000.0 * scale)  # stage 2 restarts lambda at the official 1000
     _, one = train_detailizer(tiny(steps=4, stage1_fraction=0.5, one_stage=True), prior(), shapes=SHAPES,
                               progress=False)
     assert all(h["shape"] >= 0 for h in one)  # the whole set from step 0 ...

@@ -32,8 +32,8 @@ def test_summary_table_reads_the_json_records(tmp_path):
     table = td.summary_table(tmp_path, ["chair_wooden", "missing_one"])
     lines = table.splitlines()
     assert len(lines) == 3  # header, rule, one row (missing records are skipped)
-    assert lines[2] == ("| chair_wooden | a wooden chair | chair (k=16) | 400 | 0 | 301 | 0.612 | 0.900 | 55.5 | 80 "
-                        "| 2358 kB |")
+    assert lines[2] == ("| chair_wooden | a wooden chair | chair (k=16) | 400 | 301 | 0.612 | 0.900 | 55.5 | n/a | n/a "
+                        "| n/a | n/a | n/a | nan / nan | 80 | 2358 kB |")  # records without detail figures: n/a
 
 
 def test_cli_train_with_a_missing_prior_fails_cleanly(tmp_path, capsys):
