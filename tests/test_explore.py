@@ -9,19 +9,13 @@ import torch
 
 from artdeco_lite.ui.explore import LAYERS, FieldExplorer, FieldScene
 
+from fields import sphere  # tests/fields.py
+
 K = 32
 
 
 def _sphere(K=K, r0=0.6, slope=100.0):
-    """density = slope * (r0 - r) inside the sphere of radius r0; albedo red for x > 0, blue else."""
-    c = -1 + (np.arange(K) + 0.5) * 2 / K
-    X, Y, Z = np.meshgrid(c, c, c, indexing="ij")
-    d = np.clip(slope * (r0 - np.sqrt(X**2 + Y**2 + Z**2)), 0, None).astype(np.float32)
-    a = np.zeros((K, K, K, 3), np.float32)
-    a[X > 0], a[X <= 0] = (1, 0, 0), (0, 0, 1)
-    coarse = np.zeros((K // 4,) * 3, bool)
-    coarse[2:-2, 2:-2, 2:-2] = True
-    return d, a, coarse
+    return sphere(K, r0, slope)
 
 
 def test_iso_level_moves_the_surface():

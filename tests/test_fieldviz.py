@@ -11,18 +11,14 @@ from matplotlib.figure import Figure
 
 from artdeco_lite.ui import fieldviz as fv
 
+from fields import sphere  # tests/fields.py
+
 K = 32
 
 
 def _sphere(K=K, r0=0.6, slope=100.0):
-    """density = slope * (r0 - r) inside the sphere of radius r0 (0 outside); albedo red for x > 0, blue else."""
-    c = -1 + (np.arange(K) + 0.5) * 2 / K
-    X, Y, Z = np.meshgrid(c, c, c, indexing="ij")
-    d = np.clip(slope * (r0 - np.sqrt(X**2 + Y**2 + Z**2)), 0, None).astype(np.float32)
-    a = np.zeros((K, K, K, 3), np.float32)
-    a[X > 0] = (1, 0, 0)
-    a[X <= 0] = (0, 0, 1)
-    return d, a
+    """density and albedo of tests/fields.sphere (no coarse grid)."""
+    return sphere(K, r0, slope)[:2]
 
 
 def test_density_grid_puts_voxel_ijk_at_its_centre():
