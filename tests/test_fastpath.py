@@ -175,3 +175,25 @@ def test_one_detailizer_shared_by_two_threads_returns_each_thread_its_own_shape(
         wrong = [i for i, r in enumerate(got) if isinstance(r, Exception) or not
                  (np.array_equal(r[0], ref[name][0]) and np.array_equal(r[1], ref[name][1]))]
         assert len(got) == 15 and not wrong, f"{name}: calls {wrong} of 15 differ from the single-thread result"
+
+
+@pytest.mark.parametrize("mode", ["triplane", "full"])
+def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(mode):
+    """The issue-11 heads (position planes, coordinate features, bounded density, solid interior, shell bias) use
+    absolute fine-voxel coordinates: the crop passes its offset, so cropped == whole grid inside the mask, and a
+    grid larger than the planes (k = 32 at pos_grid 64) tiles them instead of failing."""
+    torch.manual_seed(0)
+    m = Detailizer(width=4, mask_dilate="fine", pos_grid=64, pos_grid_mode=mode, coord_features=3,
+                   density_activation="sigmoid", density_scale=50.0, density_bias=3.0, solid_interior=2,
+                   shell_bias=6.0).eval()
+    with torch.no_grad():
+        m.pos_density.normal_(0, 2.0), m.pos_albedo.normal_(0, 2.0)  # planes that vary per voxel
+    assert not fastpath.sparse_supported(m.config)
+    for k, lo, hi in [(24, 14, 22), (32, 3, 20)]:
+        v = small_shape(k, lo, hi)
+        d0, a0 = m.detailize(v, fast=False, crop=False)
+        d1, a1 = m.detailize(v, fast=False, crop=True)
+        mask = structure_mask(v, dilate="fine")
+        np.testing.assert_allclose(d1[mask], d0[mask], rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(a1[mask], a0[mask], rtol=1e-5, atol=1e-5)
+        assert d0.max() <= 50.0 + 1e-4  # bounded density
