@@ -174,9 +174,8 @@ class FastOutput(NamedTuple):
 def sparse_supported(config) -> bool:
     """The sparse fine layers implement the paper's plain heads only (softplus density, no coordinate features,
     position grids, shell bias or solid interior); any of those departures runs the dense crop instead."""
-    return (getattr(config, "density_activation", "softplus") == "softplus" and not getattr(config, "coord_features", 0)
-            and not getattr(config, "pos_grid", 0) and not getattr(config, "shell_bias", 0.0)
-            and not getattr(config, "solid_interior", 0) and getattr(config, "density_scale", 1.0) == 1.0)
+    return (config.density_activation == "softplus" and config.density_scale == 1.0 and not config.coord_features
+            and not config.pos_grid and not config.shell_bias and not config.solid_interior)
 
 
 def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool = True,
