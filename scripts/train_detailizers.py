@@ -74,9 +74,9 @@ def evaluate(path: Path, n_shapes: int = EVAL_SHAPES) -> dict:
     per = [n_shapes // len(cats) + (i < n_shapes % len(cats)) for i in range(len(cats))]
     shapes = [s for c, n in zip(cats, per) for s in test_shapes(c, n, int(meta["k"]))]
     t0 = time.perf_counter()
-    rows = evaluate_detailizer(det, shapes, meta["prompt"])
+    rows = evaluate_detailizer(det, shapes, meta["prompt"], keep=True)  # keep: each row holds its density too
     mean = summarize(path.stem, meta["prompt"], rows)
-    inside = [d[d > 0] for d in (det.detailize(v)[0] for _, v in shapes)]  # the density where the mask allows it
+    inside = [r["density"][r["density"] > 0] for r in rows]  # the density where the mask allows it
     density = {f"p{q}": round(float(np.mean([np.percentile(d, q) if d.size else 0.0 for d in inside])), 2)
                for q in (10, 50, 99)}
     keys = ("strict_iou", "loose_iou", "style", *DETAIL_KEYS)
