@@ -141,6 +141,8 @@ class DetailizerConfig:
     # density >= density_scale (sigmoid) / 50 (softplus); renders never see them, so nothing else pins them (0 = off)
     pos_grid: int = 0  # DEPARTURE (issue 11): side K of learned world-space logit grids added to G_d / G_a (0 = off)
     pos_grid_mode: str = "full"  # "full": K^3 grids; "triplane": sum of xy, xz, yz planes (K^2 each, generalises more)
+    pos_grid_cell: int = 1  # DEPARTURE (issue 11): texel size of those grids in fine voxels; c > 1 stores (K/c)-sided
+    # grids, upsampled (bi/trilinear, periodic) to K: no detail finer than c voxels, i.e. no per-voxel speckle
     leaky_slope: float = 0.02  # LeakyReLU negative slope (official: 0.02)
     albedo_channels: int = 3  # RGB
 
@@ -151,6 +153,9 @@ class DetailizerConfig:
             raise ValueError(f"factor is fixed to 4 by the architecture (two x2 transposed convs); got {self.factor!r}")
         if self.mask_dilate not in DILATE_MODES:
             raise ValueError(f"mask_dilate must be one of {DILATE_MODES}; got {self.mask_dilate!r}")
+        c = self.pos_grid_cell
+        if int(c) != c or c < 1 or (self.pos_grid and self.pos_grid % c):
+            raise ValueError(f"pos_grid_cell must be a positive integer dividing pos_grid ({self.pos_grid}); got {c!r}")
 
 
 class DetailizerOutput(NamedTuple):
@@ -172,7 +177,7 @@ class Detailizer(nn.Module):
         self.G_d = UpsampleCNN(1, 1, config.width, config.leaky_slope, config.coord_features)
         self.G_a = UpsampleCNN(1, config.albedo_channels, config.width, config.leaky_slope, config.coord_features)
         if config.pos_grid:  # learned positional embedding of the fine voxels (zero init: starts as the plain CNN)
-            g = int(config.pos_grid)
+            g = int(config.pos_grid) // int(config.pos_grid_cell)  # stored texels; _pos upsamples them to pos_grid
             shape = (3, g, g) if config.pos_grid_mode == "triplane" else (g, g, g)
             self.pos_density = nn.Parameter(torch.zeros(1, 1, *shape))
             self.pos_albedo = nn.Parameter(torch.zeros(1, config.albedo_channels, *shape))
@@ -215,12 +220,26 @@ class Detailizer(nn.Module):
         """The position grid ``p`` (1, C, G, G, G) or triplane (1, C, 3, G, G) read at the index vectors
         ``idx`` = (ix, iy, iz) -> (1, C, X, Y, Z). Grids larger than G (k = 32 at pos_grid 64) tile periodically."""
         ix, iy, iz = idx
+        p = self._texels_to_voxels(p)
         if self.config.pos_grid_mode != "triplane":
             return p[:, :, ix[:, None, None], iy[None, :, None], iz[None, None, :]]
         # planes: 0 = (x, y), 1 = (x, z), 2 = (y, z), summed (a triplane, as in EG3D)
         return (p[:, :, 0][:, :, ix[:, None], iy[None, :]][..., None]
                 + p[:, :, 1][:, :, ix[:, None], iz[None, :]][:, :, :, None, :]
                 + p[:, :, 2][:, :, iy[:, None], iz[None, :]][:, :, None, :, :])
+
+    def _texels_to_voxels(self, p: torch.Tensor) -> torch.Tensor:
+        """Stored grid (1, C, [3,] G/c, G/c[, G/c]) -> (1, C, [3,] G, G[, G]): periodic linear upsampling by the
+        texel size c = ``pos_grid_cell`` (pad one texel by wrapping, interpolate, crop); c = 1 returns ``p``."""
+        c = int(self.config.pos_grid_cell)
+        if c == 1:
+            return p
+        planes = self.config.pos_grid_mode == "triplane"
+        q = p.flatten(1, 2) if planes else p  # (1, C*3, g, g) or (1, C, g, g, g)
+        q = F.pad(q, (1,) * (2 * (q.dim() - 2)), mode="circular")
+        q = F.interpolate(q, scale_factor=c, mode="bilinear" if planes else "trilinear", align_corners=False)
+        q = q[(..., *[slice(c, -c)] * (q.dim() - 2))]
+        return q.unflatten(1, (p.shape[1], 3)) if planes else q
 
     def forward(self, v: torch.Tensor) -> DetailizerOutput:
         """v: (B, 1, k, k, k) float occupancy in {0, 1} -> DetailizerOutput (density, albedo, mask) at K = 4k."""

@@ -115,7 +115,7 @@ def detailizer_config(cfg: TrainConfig) -> DetailizerConfig:
     return DetailizerConfig(width=cfg.width, factor=cfg.factor, mask_dilate=cfg.mask_dilate,
                             coord_features=cfg.coord_features, density_bias=cfg.density_bias,
                             density_scale=cfg.density_scale, density_activation=cfg.density_activation,
-                            pos_grid=cfg.pos_grid, pos_grid_mode=cfg.pos_grid_mode,
+                            pos_grid=cfg.pos_grid, pos_grid_mode=cfg.pos_grid_mode, pos_grid_cell=cfg.pos_grid_cell,
                             solid_interior=cfg.solid_interior, shell_bias=cfg.shell_bias)
 
 

@@ -46,6 +46,9 @@ class TrainConfig:
     # baseline but shared by all shapes (0 = off = paper). Larger grids (k = 32) tile them periodically
     pos_grid_mode: str = "triplane"  # "triplane": three K^2 planes summed (generalises to unseen shapes better than
     # "full", a K^3 grid: 0.72 vs 0.65 of the truth's texture on unseen cakes)
+    pos_grid_cell: int = 2  # DEPARTURE: texels of those planes are 2 fine voxels wide (32^2 planes, bilinearly
+    # upsampled to 64^2). With 1-voxel texels (1) the planes random-walk in the 1-2 voxel band, which the prior's 32 px
+    # renders cannot see: a per-voxel speckle 2.6-16x the truth's fine-band energy (data/README.md, "Detailizers")
     pos_grid_lr: float = 0.1  # Adam lr of those planes (no weight decay): a grid needs a far larger lr than weights
     coord_features: int = 6  # DEPARTURE: sin/cos features of the fine-voxel coordinates (6 periods per axis) mixed
     # in after the last upsampling (CoordConv); alone they do not break the symmetry (flat teal), with pos_grid they help
@@ -130,6 +133,8 @@ class TrainConfig:
         for name in ("pos_grid", "coord_features", "solid_interior"):
             if getattr(self, name) < 0:
                 bad(name, "must be an integer >= 0 (0 = off)")
+        if self.pos_grid_cell < 1 or (self.pos_grid and self.pos_grid % self.pos_grid_cell):
+            bad("pos_grid_cell", f"must be an integer >= 1 that divides pos_grid ({self.pos_grid})")
         if not self.density_scale > 0 or not self.pos_grid_lr > 0 or not self.albedo_lr_mult > 0:
             raise ValueError(f"density_scale, pos_grid_lr and albedo_lr_mult must be > 0; got {self.density_scale}, "
                              f"{self.pos_grid_lr}, {self.albedo_lr_mult}")

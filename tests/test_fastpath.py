@@ -177,13 +177,13 @@ def test_one_detailizer_shared_by_two_threads_returns_each_thread_its_own_shape(
         assert len(got) == 15 and not wrong, f"{name}: calls {wrong} of 15 differ from the single-thread result"
 
 
-@pytest.mark.parametrize("mode", ["triplane", "full"])
-def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(mode):
+@pytest.mark.parametrize("mode,cell", [("triplane", 1), ("full", 1), ("triplane", 2), ("full", 4)])
+def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(mode, cell):
     """The issue-11 heads (position planes, coordinate features, bounded density, solid interior, shell bias) use
     absolute fine-voxel coordinates: the crop passes its offset, so cropped == whole grid inside the mask, and a
     grid larger than the planes (k = 32 at pos_grid 64) tiles them instead of failing."""
     torch.manual_seed(0)
-    m = Detailizer(width=4, mask_dilate="fine", pos_grid=64, pos_grid_mode=mode, coord_features=3,
+    m = Detailizer(width=4, mask_dilate="fine", pos_grid=64, pos_grid_mode=mode, pos_grid_cell=cell, coord_features=3,
                    density_activation="sigmoid", density_scale=50.0, density_bias=3.0, solid_interior=2,
                    shell_bias=6.0).eval()
     with torch.no_grad():
