@@ -104,3 +104,21 @@ def test_image_grid_and_bad_inputs():
         optimize_images(guid, PROMPT, t_schedule=(0.9, 0.1))
     with pytest.raises(ValueError, match="unknown prompt"):
         optimize_images(guid, "a blue cat")
+
+
+def test_fixed_silhouette_keeps_the_background_white_and_paints_only_the_object():
+    """``silhouette`` composites the optimised images on white (issue 11's "2D SDS on a fixed silhouette"): pixels
+    outside stay exactly 1, pixels inside move toward the prior's mean; a wrong shape is a clear error."""
+    g = gaussian_demo_guidance(size=16)
+    sil = torch.zeros(1, 1, 16, 16)
+    sil[..., 4:12, 4:12] = 1.0
+    res = optimize_images(g, "a red disc", steps=40, lr=0.1, form="eps", guidance_scale=1.0, t_schedule=(0.02, 0.5),
+                          seed=0, silhouette=sil)
+    out = res.final
+    assert torch.equal(out[..., sil[0, 0] == 0], torch.ones_like(out[..., sil[0, 0] == 0]))
+    target = (mean_of(g, "a red disc") + 1) / 2  # the prior's mean image, in [0, 1]
+    inside, t_in = out[0][:, sil[0, 0] == 1], target[:, sil[0, 0] == 1]
+    start = res.images[0, 0][:, sil[0, 0] == 1]
+    assert (inside - t_in).abs().mean() < 0.5 * (start - t_in).abs().mean()  # the object moved to the mean
+    with pytest.raises(ValueError, match="silhouette"):
+        optimize_images(g, "a red disc", steps=1, silhouette=torch.ones(1, 1, 8, 8))

@@ -96,7 +96,8 @@ def optimize_images(guidance: Guidance, prompt: str, *, n_views: int | None = No
                     size: int | None = None, steps: int = 50, lr: float = 0.05, form: str = "x0",
                     guidance_scale: float = 50.0, t_schedule=None, weighting: str = "sds",
                     recon_std_rescale: float = 0.5, seed: int = 0, init: torch.Tensor | None = None,
-                    snapshots: int | Sequence[int] = 5, reference: torch.Tensor | None = None) -> PlaygroundResult:
+                    snapshots: int | Sequence[int] = 5, reference: torch.Tensor | None = None,
+                    silhouette: torch.Tensor | None = None) -> PlaygroundResult:
     """Optimise one image set ``rgb = sigmoid(logits)`` (V, 3, H, W) with SDS under ``guidance`` for ``prompt``.
 
     Parameters
@@ -124,6 +125,9 @@ def optimize_images(guidance: Guidance, prompt: str, *, n_views: int | None = No
         How many evenly spaced snapshots (incl. initial and final), or the steps to take them at.
     reference : Tensor (V, 3, h, w) or (3, h, w), model space, optional
         Logged as ``rmse`` = RMS distance of ``encode_images(rgb)`` to it (e.g. a Gaussian prior's mean).
+    silhouette : Tensor (V, 1, H, W) in [0, 1], optional
+        A fixed alpha mask: the optimised images are ``silhouette * sigmoid(logits) + (1 - silhouette)``, an object
+        composited on white, so SDS can only paint the object ("2D SDS on a fixed silhouette", issue 11's ladder).
     """
     if steps < 0 or int(steps) != steps:
         raise ValueError(f"steps must be a non-negative integer; got {steps!r}")
@@ -139,6 +143,8 @@ def optimize_images(guidance: Guidance, prompt: str, *, n_views: int | None = No
         init = 0.25 + 0.5 * torch.rand(v, 3, hw, hw, generator=gen)
     if tuple(init.shape) != (v, 3, hw, hw):
         raise ValueError(f"init must have shape {(v, 3, hw, hw)}; got {tuple(init.shape)}")
+    if silhouette is not None and tuple(silhouette.shape) != (v, 1, hw, hw):
+        raise ValueError(f"silhouette must have shape {(v, 1, hw, hw)}; got {tuple(silhouette.shape)}")
     logits = torch.logit(init.detach().float().clamp(1e-4, 1 - 1e-4)).clone().requires_grad_(True)
     opt = torch.optim.Adam([logits], lr=lr)
     cond = guidance.encode_prompt([prompt])
@@ -147,6 +153,8 @@ def optimize_images(guidance: Guidance, prompt: str, *, n_views: int | None = No
     images, history, x0_hat = [], [], None
     for step in range(steps + 1):
         rgb = torch.sigmoid(logits)
+        if silhouette is not None:  # composite on white: the background is not optimised
+            rgb = silhouette * rgb + (1.0 - silhouette)
         if step in when:
             images.append(rgb.detach().clone())
         if step == steps:
