@@ -311,8 +311,10 @@ class Detailizer(nn.Module):
     def summary(self, k: int = 16) -> str:
         w = self.config.width
         widths = ",".join(str(m * w) for m in COARSE_WIDTHS) + f" | up {4 * w},{2 * w}"
-        return (f"Detailizer(w={w}: convs {widths}; 2 nets x {self.G_d.num_params():,} = {self.num_parameters():,} "
-                f"params; k={k} -> K={k * self.config.factor}; mask={self.config.mask_dilate}; "
+        extra = self.num_parameters() - self.G_d.num_params() - self.G_a.num_params()  # position planes
+        planes = f" + planes {extra:,}" if extra else ""
+        return (f"Detailizer(w={w}: convs {widths}; G_d {self.G_d.num_params():,} + G_a {self.G_a.num_params():,}"
+                f"{planes} = {self.num_parameters():,} params; k={k} -> K={k * self.config.factor}; mask={self.config.mask_dilate}; "
                 f"RF={self.receptive_field()} coarse voxels)")
 
     # ------------------------------------------------------------------ persistence

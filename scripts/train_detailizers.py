@@ -1,6 +1,6 @@
 """Train the shipped detailizers into data/checkpoints/ with the two-stage curriculum (paper §3.4), then evaluate them.
 
-    python scripts/train_detailizers.py --jobs 2                 # the shipped set, 400 steps, seed 0 (~10 min x 2)
+    python scripts/train_detailizers.py --jobs 2                 # the shipped set: toy preset (800 steps), seed 0 (~7.5 min each, two at a time)
     python scripts/train_detailizers.py --only chair_wooden --steps 600
     python scripts/train_detailizers.py --summary                # the table of the trained set (from the JSONs)
 
