@@ -31,7 +31,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .checkpointing import atomic_torch_save
-from .voxels import DILATE_MODES, MAX_K, check_grid_size, structure_mask_t, validate_voxels
+from .voxels import DILATE_MODES, MAX_K, check_grid_size, dilate_t, structure_mask_t, validate_voxels
 
 __all__ = ["UpsampleCNN", "DetailizerConfig", "DetailizerOutput", "Detailizer", "receptive_field_of"]
 
@@ -89,10 +89,26 @@ class UpsampleCNN(nn.Module):
         return sum(p.numel() for p in self.parameters())
 
 
+def fourier_periods(n: int) -> list[float]:
+    """The periods P_j = 4 * 2^(j/2) fine voxels, j < n, of the coordinate features."""
+    return [4.0 * 2 ** (j / 2) for j in range(n)]
+
+
+def fourier_features_at(coords: torch.Tensor, n: int) -> torch.Tensor:
+    """:func:`fourier_coords` at N points: fine-voxel indices (N, 3) (absolute) -> (N, 6n) float32, same order."""
+    i = coords.float() + 0.5
+    feats = []
+    for axis in range(3):
+        for p in fourier_periods(n):
+            a = (2 * torch.pi / p) * i[:, axis]
+            feats += [torch.sin(a), torch.cos(a)]
+    return torch.stack(feats, 1)
+
+
 def fourier_coords(shape, n: int, offset=(0, 0, 0), device=None) -> torch.Tensor:
     """(1, 6n, X, Y, Z) sin/cos of 2 pi (i + 0.5) / P_j per axis, periods P_j = 4 * 2^(j/2) fine voxels."""
     feats = []
-    periods = [4.0 * 2 ** (j / 2) for j in range(n)]
+    periods = fourier_periods(n)
     for axis, (size, off) in enumerate(zip(shape, offset)):
         i = torch.arange(size, dtype=torch.float32, device=device) + off + 0.5
         view = [1, 1, 1]
@@ -199,8 +215,9 @@ class Detailizer(nn.Module):
         act = torch.sigmoid if self.config.density_activation == "sigmoid" else F.softplus
         d_logit, a_logit = self.G_d(v, offset).float(), self.G_a(v, offset).float()
         if self.config.pos_grid:  # fine-voxel indices of this (possibly cropped) grid, wrapped: the grids tile space
-            idx = [(torch.arange(n, device=d_logit.device) + int(o)) % self.config.pos_grid
-                   for o, n in zip(offset, d_logit.shape[2:])]
+            ix, iy, iz = [(torch.arange(n, device=d_logit.device) + int(o)) % self.config.pos_grid
+                          for o, n in zip(offset, d_logit.shape[2:])]
+            idx = (ix[:, None, None], iy[None, :, None], iz[None, None, :])  # broadcast to the (X, Y, Z) grid
             d_logit = d_logit + self._pos(self.pos_density, idx)
             a_logit = a_logit + self._pos(self.pos_albedo, idx)
         if self.config.shell_bias:
@@ -208,25 +225,31 @@ class Detailizer(nn.Module):
             d_logit = d_logit - self.config.shell_bias * (1.0 - up)
         density = act(d_logit + self.config.density_bias) * self.config.density_scale * mask
         if self.config.solid_interior:
-            inner = F.interpolate(v.float(), scale_factor=self.config.factor, mode="nearest")
-            for _ in range(int(self.config.solid_interior)):  # erode by one fine voxel (3^3), outside = empty
-                inner = -F.max_pool3d(-F.pad(inner, (1,) * 6), 3, 1)
-            full = self.config.density_scale if self.config.density_activation == "sigmoid" else 50.0
-            density = torch.maximum(density, full * inner)
+            density = torch.maximum(density, self.solid_interior(v))
         albedo = torch.sigmoid(a_logit)
         return density, albedo
 
+    def solid_interior(self, v: torch.Tensor) -> torch.Tensor:
+        """The density floor of ``solid_interior`` (issue 11): (B, 1, k, k, k) -> (B, 1, K, K, K), "full" on the fine
+        voxels deeper than ``solid_interior`` inside the upsampled coarse shape, 0 elsewhere."""
+        r = int(self.config.solid_interior)
+        inner = F.pad(F.interpolate(v.float(), scale_factor=self.config.factor, mode="nearest"), (r,) * 6)
+        # erode by r fine voxels (a (2r+1)^3 cube = r erosions by 3^3), outside = empty: min = -max(-x), separable
+        inner = -dilate_t(-inner, r)[..., r:-r, r:-r, r:-r]
+        full = self.config.density_scale if self.config.density_activation == "sigmoid" else 50.0
+        return full * inner
+
     def _pos(self, p: torch.Tensor, idx) -> torch.Tensor:
-        """The position grid ``p`` (1, C, G, G, G) or triplane (1, C, 3, G, G) read at the index vectors
-        ``idx`` = (ix, iy, iz) -> (1, C, X, Y, Z). Grids larger than G (k = 32 at pos_grid 64) tile periodically."""
+        """The position grid ``p`` (1, C, G, G, G) or triplane (1, C, 3, G, G) read at ``idx`` = (ix, iy, iz), long
+        index tensors in [0, G) that broadcast against each other: (X, 1, 1), (1, Y, 1), (1, 1, Z) for a grid
+        -> (1, C, X, Y, Z), or three aligned (N,) vectors for N points -> (1, C, N) (the sparse path).
+        Callers wrap indices modulo G: grids larger than G (k = 32 at pos_grid 64) tile the planes periodically."""
         ix, iy, iz = idx
         p = self._texels_to_voxels(p)
         if self.config.pos_grid_mode != "triplane":
-            return p[:, :, ix[:, None, None], iy[None, :, None], iz[None, None, :]]
+            return p[:, :, ix, iy, iz]
         # planes: 0 = (x, y), 1 = (x, z), 2 = (y, z), summed (a triplane, as in EG3D)
-        return (p[:, :, 0][:, :, ix[:, None], iy[None, :]][..., None]
-                + p[:, :, 1][:, :, ix[:, None], iz[None, :]][:, :, :, None, :]
-                + p[:, :, 2][:, :, iy[:, None], iz[None, :]][:, :, None, :, :])
+        return p[:, :, 0][:, :, ix, iy] + p[:, :, 1][:, :, ix, iz] + p[:, :, 2][:, :, iy, iz]
 
     def _texels_to_voxels(self, p: torch.Tensor) -> torch.Tensor:
         """Stored grid (1, C, [3,] G/c, G/c[, G/c]) -> (1, C, [3,] G, G[, G]): periodic linear upsampling by the

@@ -181,14 +181,15 @@ def test_one_detailizer_shared_by_two_threads_returns_each_thread_its_own_shape(
 def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(mode, cell):
     """The issue-11 heads (position planes, coordinate features, bounded density, solid interior, shell bias) use
     absolute fine-voxel coordinates: the crop passes its offset, so cropped == whole grid inside the mask, and a
-    grid larger than the planes (k = 32 at pos_grid 64) tiles them instead of failing."""
+    grid larger than the planes (k = 32 at pos_grid 64) tiles them instead of failing; the sparse fine layers
+    (coordinate features at the rows' absolute voxels, planes gathered per point, the dense interior floor)
+    equal the dense crop inside the mask, in fp32 to rounding and in bf16 to its rounding."""
     torch.manual_seed(0)
     m = Detailizer(width=4, mask_dilate="fine", pos_grid=64, pos_grid_mode=mode, pos_grid_cell=cell, coord_features=3,
                    density_activation="sigmoid", density_scale=50.0, density_bias=3.0, solid_interior=2,
                    shell_bias=6.0).eval()
     with torch.no_grad():
         m.pos_density.normal_(0, 2.0), m.pos_albedo.normal_(0, 2.0)  # planes that vary per voxel
-    assert not fastpath.sparse_supported(m.config)
     for k, lo, hi in [(24, 14, 22), (32, 3, 20)]:
         v = small_shape(k, lo, hi)
         d0, a0 = m.detailize(v, fast=False, crop=False)
@@ -197,3 +198,11 @@ def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(mode, cel
         np.testing.assert_allclose(d1[mask], d0[mask], rtol=1e-5, atol=1e-4)
         np.testing.assert_allclose(a1[mask], a0[mask], rtol=1e-5, atol=1e-5)
         assert d0.max() <= 50.0 + 1e-4  # bounded density
+        d2, a2 = m.detailize(v, fast=False, crop=True, sparse=True)
+        assert m.last_sparse
+        np.testing.assert_allclose(d2[mask], d0[mask], rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(a2[mask], a0[mask], rtol=1e-5, atol=1e-5)
+        assert not d2[~mask].any()  # nothing outside the structure mask
+        if fastpath.bf16_is_fast():
+            d3, a3 = m.detailize(v, fast=True, crop=True, sparse=True)
+            assert np.abs(d3[mask] - d0[mask]).max() <= 0.02 * 50 and np.abs(a3[mask] - a0[mask]).max() <= 0.02

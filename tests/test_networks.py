@@ -162,7 +162,8 @@ def test_position_texels_upsample_periodically_and_smoothly(mode):
     m = Detailizer(width=2, pos_grid=16, pos_grid_mode=mode, pos_grid_cell=2)
     shape = (1, 3, 3, 8, 8) if mode == "triplane" else (1, 3, 8, 8, 8)
     assert tuple(m.pos_albedo.shape) == shape
-    idx = [torch.arange(32) % 16] * 3  # two periods, wrapped as Detailizer.heads wraps them
+    a = torch.arange(32) % 16  # two periods, wrapped as Detailizer.heads wraps them
+    idx = (a[:, None, None], a[None, :, None], a[None, None, :])  # broadcast to the grid
     with torch.no_grad():
         m.pos_albedo.fill_(0.7)
         np.testing.assert_allclose(m._pos(m.pos_albedo, idx).numpy(), 0.7 * (3 if mode == "triplane" else 1), rtol=1e-6)
@@ -178,8 +179,26 @@ def test_position_texels_upsample_periodically_and_smoothly(mode):
     m1 = Detailizer(width=2, pos_grid=16, pos_grid_mode=mode, pos_grid_cell=1)
     with torch.no_grad():
         m1.pos_albedo.normal_()
-        f1 = m1._pos(m1.pos_albedo, [torch.arange(16)] * 3)
+        b = torch.arange(16)
+        f1 = m1._pos(m1.pos_albedo, (b[:, None, None], b[None, :, None], b[None, None, :]))
+        pts = torch.randint(0, 16, (50, 3))  # the point form (sparse path) reads the same values
+        assert torch.equal(m1._pos(m1.pos_albedo, tuple(pts.T))[0].T, f1[0, :, pts[:, 0], pts[:, 1], pts[:, 2]].T)
     if mode == "full":
         assert torch.equal(f1, m1.pos_albedo)
     with pytest.raises(ValueError, match="pos_grid_cell"):
         Detailizer(width=2, pos_grid=16, pos_grid_cell=3)
+
+
+def test_solid_interior_is_two_erosions_by_one_voxel():
+    """Detailizer.solid_interior (issue 11) = the nearest-upsampled coarse shape eroded r times by a 3^3 cube with
+    the outside empty (written here as r max-pools), times the full density; shapes on the grid border included."""
+    torch.manual_seed(0)
+    for r in (1, 2):
+        m = Detailizer(width=2, solid_interior=r, density_activation="sigmoid", density_scale=50.0)
+        v = (torch.rand(2, 1, 8, 8, 8) > 0.3).float()
+        v[..., 0] = 1.0  # a full ground layer touching the border
+        ref = torch.nn.functional.interpolate(v, scale_factor=4, mode="nearest")
+        for _ in range(r):
+            ref = -torch.nn.functional.max_pool3d(-torch.nn.functional.pad(ref, (1,) * 6), 3, 1)
+        assert torch.equal(m.solid_interior(v), 50.0 * ref)
+        assert ref.sum() > 0 and not ref[..., 0].any()  # the border layer is eroded (outside = empty)

@@ -171,11 +171,21 @@ class FastOutput(NamedTuple):
     sparse: bool  # whether the fine layers ran only where the mask's outputs depend on them
 
 
-def sparse_supported(config) -> bool:
-    """The sparse fine layers implement the paper's plain heads only (softplus density, no coordinate features,
-    position grids, shell bias or solid interior); any of those departures runs the dense crop instead."""
-    return (config.density_activation == "softplus" and config.density_scale == 1.0 and not config.coord_features
-            and not config.pos_grid and not config.shell_bias and not config.solid_interior)
+def _sparse_heads(model, v_in: torch.Tensor, d: torch.Tensor, a: torch.Tensor, local: torch.Tensor,
+                  offset) -> tuple[torch.Tensor, torch.Tensor]:
+    """:meth:`~artdeco_lite.networks.Detailizer.heads` at N points: logits d (N, 1), a (N, 3) at the crop-local
+    fine voxels ``local`` (N, 3) of the crop ``v_in`` (1, 1, a, b, c) whose corner is at fine ``offset``
+    -> density (N,), albedo (N, 3). The solid interior is added by the caller (a dense floor)."""
+    cfg = model.config
+    if cfg.pos_grid:  # the position planes at the points' absolute indices, wrapped (they tile space)
+        idx = tuple(((local + local.new_tensor(offset)) % cfg.pos_grid).T)
+        d = d + model._pos(model.pos_density, idx)[0].T
+        a = a + model._pos(model.pos_albedo, idx)[0].T
+    if cfg.shell_bias:  # the dilation shell: fine voxels whose coarse voxel is empty
+        c = local // cfg.factor
+        d = d - cfg.shell_bias * (1.0 - v_in[0, 0][c[:, 0], c[:, 1], c[:, 2]].float())[:, None]
+    act = torch.sigmoid if cfg.density_activation == "sigmoid" else F.softplus
+    return act(d[:, 0] + cfg.density_bias) * cfg.density_scale, torch.sigmoid(a)  # §3.1: v_d = act(G_d(v)) * v_m
 
 
 def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool = True,
@@ -193,7 +203,8 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
         crop: run on the mask's bounding box + receptive field only (exact inside the mask).
         sparse: evaluate the four fine layers only where the mask's outputs depend on them (exact inside the
             mask; albedo is then 0 outside the mask, where the density is 0 anyway). None: with ``crop`` where
-            it pays (CPU, width >= SPARSE_MIN_WIDTH, or the mask fills < SPARSE_MAX_FILL of the crop);
+            it pays (CPU, and width >= SPARSE_MIN_WIDTH, or the recipe's position planes / coordinate features, or
+            the mask fills < SPARSE_MAX_FILL of the crop);
             ``crop=False`` alone is the dense whole-grid forward.
     Returns:
         :class:`FastOutput` (density, albedo, path, crop, sparse).
@@ -202,7 +213,9 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
     path = choose_path(fast) if on_cpu else FP32_PATH  # the bf16 autocast here is CPU-only
     auto = sparse is None
     if auto:  # auto: only together with crop (crop=False is the dense whole-grid reference)
-        sparse = crop and on_cpu and model.config.width >= SPARSE_MIN_WIDTH
+        recipe = bool(model.config.pos_grid or model.config.coord_features)  # per-voxel extra work when dense:
+        # the shipped w=8 chair_wooden, office chair: k=32 1.9x, k=16 1.1x faster sparse (loaded 2-core CPU)
+        sparse = crop and on_cpu and (model.config.width >= SPARSE_MIN_WIDTH or recipe)
     sparse = bool(sparse)
     f, k = model.config.factor, v.shape[-1]
     mask = model.mask(v)  # (1, 1, K, K, K)
@@ -217,15 +230,15 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
     v_in, m_in = v[..., x0:x1, y0:y1, z0:z1], mask[window]
     if auto and crop and on_cpu and not sparse:  # narrower nets: sparse where the mask fills little of the crop
         sparse = float(m_in.mean()) < SPARSE_MAX_FILL
-    if not sparse_supported(model.config):
-        sparse = False  # sparse_forward knows the plain CNN only; the dense crop passes its offset to heads
     if sparse:
         plan = SparsePlan(*(t.to(v.device) for t in sparse_plan((m_in[0, 0] > 0).cpu())))  # indices: CPU-built
         dtype = torch.bfloat16 if path == BF16_PATH else torch.float32
-        d, a = [sparse_forward(net, v_in, plan, dtype) for net in (model.G_d, model.G_a)]
-        p = tuple((plan.out + plan.out.new_tensor([f * x0, f * y0, f * z0])).T)
-        density[0, 0][p] = F.softplus(d[:, 0] + model.config.density_bias)  # §3.1: v_d = softplus(G_d(v)) * v_m
-        albedo[0].permute(1, 2, 3, 0)[p] = torch.sigmoid(a)
+        offset = (f * x0, f * y0, f * z0)
+        d, a = [sparse_forward(net, v_in, plan, dtype, offset=offset) for net in (model.G_d, model.G_a)]
+        p = tuple((plan.out + plan.out.new_tensor(offset)).T)
+        density[0, 0][p], albedo[0].permute(1, 2, 3, 0)[p] = _sparse_heads(model, v_in, d, a, plan.out, offset)
+        if model.config.solid_interior:  # a dense floor, inside the upsampled coarse shape only (so in the mask)
+            density[window] = torch.maximum(density[window], model.solid_interior(v_in))
         return FastOutput(density, albedo, path, used, sparse)
     with _kernels(model, path):  # dense forward (on the crop): heads casts the logits to float
         d, a = model.heads(v_in.contiguous(memory_format=torch.channels_last_3d if path == BF16_PATH

@@ -24,6 +24,7 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F
 
+from ..networks import fourier_features_at
 from ..voxels import dilate_t
 
 __all__ = ["SparsePlan", "sparse_plan", "sparse_forward", "layer_macs"]
@@ -40,6 +41,7 @@ class SparsePlan(NamedTuple):
     t in {0,1}^3); its GEMM row holds the 2^3 output block {2n-1, 2n}^3 (phase p = output row 8 n + p).
     ``idx6``: (N, 27) input rows of each wanted output of the 3^3 conv; ``idx8``: the same for the last conv, as
     rows 27 r + tap of its per-tap contributions (see :func:`sparse_forward`). ``out``: (N8, 3) coordinates.
+    ``fine7``: (8 N7, 3) the voxel of each row of layer 7's output (row 8 n + p), for the coordinate features.
     """
 
     idx5: torch.Tensor
@@ -47,6 +49,7 @@ class SparsePlan(NamedTuple):
     idx7: torch.Tensor
     idx8: torch.Tensor
     out: torch.Tensor
+    fine7: torch.Tensor
 
 
 def _dual(s: torch.Tensor) -> torch.Tensor:
@@ -97,7 +100,8 @@ def sparse_plan(need: torch.Tensor) -> SparsePlan:
     idx6 = _gather(_children(c5, half), c6, _TAPS3)
     idx7 = _gather(_table(c6, torch.arange(len(c6)), half, len(c6)), c7 - 1, _TAPS2)
     idx8 = _gather(_children(c7, need.shape), c8, _TAPS3) * 27 + torch.arange(27)  # rows of the contributions
-    return SparsePlan(idx5, idx6, idx7, idx8, c8)
+    fine7 = (2 * c7[:, None] - _TAPS2[None]).reshape(-1, 3)  # as _children: row 8 n + p
+    return SparsePlan(idx5, idx6, idx7, idx8, c8, fine7)
 
 
 def _convT_matrix(layer: torch.nn.ConvTranspose3d) -> tuple[torch.Tensor, torch.Tensor]:
@@ -147,6 +151,8 @@ def _prepared(net, dtype: torch.dtype) -> list:
         prep.append(_convT_matrix(convT7))
         prep.append((conv8.weight.permute(1, 2, 3, 4, 0).reshape(conv8.in_channels, -1), conv8.bias.float()))
         prep[5:] = [(w.to(dtype).contiguous(), b.to(dtype) if i < 3 else b) for i, (w, b) in enumerate(prep[5:])]
+        if net.mix is not None:  # the coordinate features' 1^3 mix after layer 7 (issue 11), as a GEMM
+            prep.append((net.mix.weight[:, :, 0, 0, 0].T.to(dtype).contiguous(), net.mix.bias.to(dtype)))
     net.__dict__["_fastpath_weights"] = (key, prep)
     return prep
 
@@ -173,7 +179,8 @@ def layer_macs(net, coarse_shape, plan: SparsePlan | None = None) -> list[int]:
                    (8 * len(plan.idx7) + 1) * 27 * c8i * c8o]
 
 
-def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype, lap=None) -> torch.Tensor:
+def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype, lap=None,
+                   offset=(0, 0, 0)) -> torch.Tensor:
     """An :class:`~artdeco_lite.networks.UpsampleCNN` evaluated only at ``plan.out`` (equal to the dense forward there).
 
     The five coarse convs run densely on ``v``; layers 5-8 as gather + GEMM over the plan's rows.
@@ -184,6 +191,7 @@ def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype, l
     Returns:
         (N8, C_out) float32 pre-activation outputs at ``plan.out``.
         ``lap``: optional callable, called with the layer index (0..8) after each layer (for per-layer timing).
+        ``offset``: fine-voxel index of the crop's corner in the whole grid (the coordinate features are absolute).
     """
     lap = lap or (lambda i: None)
     prep = _prepared(net, dtype)
@@ -198,6 +206,12 @@ def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype, l
         rows = _gemm(rows, idx, w, b, net.slope)
         if idx.shape[1] == 8:  # transposed conv: a dual cell's row holds its 8 output voxels
             rows = rows.view(-1, w.shape[1] // 8)
+        if i == 7 and net.mix is not None:  # UpsampleCNN.forward: cat(x, fourier) -> 1^3 mix -> LeakyReLU
+            n7 = len(plan.fine7)
+            ff = fourier_features_at(plan.fine7 + plan.fine7.new_tensor(offset), net.coord_features).to(dtype)
+            mixed = _gemm(torch.cat([rows[:n7], ff], 1), torch.arange(n7, device=rows.device)[:, None], *prep[9],
+                          net.slope)
+            rows = torch.cat([mixed[:n7], rows.new_zeros(len(rows) - n7, mixed.shape[1])])  # padding rows stay 0
         lap(i)
     # last conv (C_out = 1 or 3) in scatter form: contrib[r, tap] = W_tap x_r, out[p] = sum_tap contrib[row(p+tap), tap]
     w, b = prep[8]
