@@ -5,7 +5,8 @@ import torch
 
 from artdeco_lite.fast import fastpath
 from artdeco_lite.networks import Detailizer
-from artdeco_lite.voxels import structure_mask
+from artdeco_lite.toy.evaluation import render_views
+from artdeco_lite.voxels import dilate, structure_mask
 
 
 def small_shape(k: int, lo: int, hi: int) -> np.ndarray:
@@ -76,8 +77,9 @@ def test_sparse_equals_dense_inside_mask(model, k, lo, hi):
         assert len({b - a for a, b in model.last_crop}) > 1  # a non-cubic crop
     mask = structure_mask(v)
     np.testing.assert_allclose(d1[mask], d0[mask], rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(a1[mask], a0[mask], rtol=1e-5, atol=1e-6)
-    assert (d1[~mask] == 0).all() and (a1[~mask] == 0).all()
+    rim = dilate(mask)  # albedo: also one fine voxel outside the mask (the renderer's trilinear reads)
+    np.testing.assert_allclose(a1[rim], a0[rim], rtol=1e-5, atol=1e-6)
+    assert (d1[~mask] == 0).all() and (a1[~rim] == 0).all()
 
 
 def test_sparse_plan_is_sparse_and_complete():
@@ -201,7 +203,12 @@ def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(mode, cel
         d2, a2 = m.detailize(v, fast=False, crop=True, sparse=True)
         assert m.last_sparse
         np.testing.assert_allclose(d2[mask], d0[mask], rtol=1e-5, atol=1e-4)
-        np.testing.assert_allclose(a2[mask], a0[mask], rtol=1e-5, atol=1e-5)
+        # the albedo also one fine voxel outside the mask: the renderer's trilinear reads see it (0 there would
+        # darken every edge of the render)
+        rim = dilate(mask)
+        np.testing.assert_allclose(a2[rim], a0[rim], rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(render_views(d2, a2, 32, 48).numpy(), render_views(d0, a0, 32, 48).numpy(),
+                                   atol=1e-4)
         assert not d2[~mask].any()  # nothing outside the structure mask
         if fastpath.bf16_is_fast():
             d3, a3 = m.detailize(v, fast=True, crop=True, sparse=True)

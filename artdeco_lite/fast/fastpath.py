@@ -36,7 +36,7 @@ import torch
 import torch.nn.functional as F
 
 from .sparse_cnn import SparsePlan, sparse_forward, sparse_plan
-from ..voxels import downsample_max_t
+from ..voxels import dilate_t, downsample_max_t
 
 __all__ = ["BF16_PATH", "FP32_PATH", "bf16_disabled", "bf16_is_fast", "choose_path", "describe", "crop_box",
            "SparsePlan", "sparse_plan", "sparse_forward", "SPARSE_MIN_WIDTH", "SPARSE_MAX_FILL", "FastOutput",
@@ -202,7 +202,7 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
         fast: kernels, see :func:`choose_path`.
         crop: run on the mask's bounding box + receptive field only (exact inside the mask).
         sparse: evaluate the four fine layers only where the mask's outputs depend on them (exact inside the
-            mask; albedo is then 0 outside the mask, where the density is 0 anyway). None: with ``crop`` where
+            mask and one fine voxel around it, which the renderer's trilinear reads see; albedo is 0 beyond). None: with ``crop`` where
             it pays (CPU, and width >= SPARSE_MIN_WIDTH, or the recipe's position planes / coordinate features, or
             the mask fills < SPARSE_MAX_FILL of the crop);
             ``crop=False`` alone is the dense whole-grid forward.
@@ -231,12 +231,17 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
     if auto and crop and on_cpu and not sparse:  # narrower nets: sparse where the mask fills little of the crop
         sparse = float(m_in.mean()) < SPARSE_MAX_FILL
     if sparse:
-        plan = SparsePlan(*(t.to(v.device) for t in sparse_plan((m_in[0, 0] > 0).cpu())))  # indices: CPU-built
+        # the wanted outputs: the mask and one fine voxel around it. The renderer interpolates trilinearly, so a
+        # sample at the mask's edge reads the albedo of its neighbours outside; 0 there would darken every edge
+        need = dilate_t((m_in > 0).float())[0, 0] > 0
+        plan = SparsePlan(*(t.to(v.device) for t in sparse_plan(need.cpu())))  # indices: CPU-built
         dtype = torch.bfloat16 if path == BF16_PATH else torch.float32
         offset = (f * x0, f * y0, f * z0)
         d, a = [sparse_forward(net, v_in, plan, dtype, offset=offset) for net in (model.G_d, model.G_a)]
         p = tuple((plan.out + plan.out.new_tensor(offset)).T)
-        density[0, 0][p], albedo[0].permute(1, 2, 3, 0)[p] = _sparse_heads(model, v_in, d, a, plan.out, offset)
+        dens, alb = _sparse_heads(model, v_in, d, a, plan.out, offset)
+        density[0, 0][p] = dens * m_in[0, 0][tuple(plan.out.T)]  # v_d = G_d(v) * v_m: zero outside the mask
+        albedo[0].permute(1, 2, 3, 0)[p] = alb
         if model.config.solid_interior:  # a dense floor, inside the upsampled coarse shape only (so in the mask)
             density[window] = torch.maximum(density[window], model.solid_interior(v_in))
         return FastOutput(density, albedo, path, used, sparse)
