@@ -122,3 +122,29 @@ def test_editor_explorer_follows_edits(tmp_path):
     ed.add((0, 0, 0), (2, 2, 2))
     assert ex.n_updates == n0 + 1 and ex.view.children[0].value != img0
     assert np.array_equal(ex.scene.coarse, ed.voxels) and ex.scene.K == ed.density.shape[0]
+
+
+def test_interactive_backend_never_downloads_vtk_wasm(monkeypatch):
+    """No network at run time: with an interactive backend, trame-vtklocal (installed with the lab extra) must
+    not start its download of VTK's WebAssembly build; viz points it at an empty local folder."""
+    import importlib.util
+    import os
+
+    if importlib.util.find_spec("trame_vtklocal") is None:
+        pytest.skip("trame-vtklocal not installed")
+    import trame_vtklocal.module.wasm as wasm
+
+    from artdeco_lite.ui import viz
+
+    monkeypatch.delenv("VTK_WASM_DIR_OVERRIDE", raising=False)
+
+    def no_download(*args, **kwargs):
+        raise AssertionError("trame-vtklocal tried to download the VTK wasm build")
+
+    monkeypatch.setattr(wasm, "setup_wasm_directory", no_download)
+    try:
+        viz.set_backend("html")
+        assert os.path.isdir(os.environ["VTK_WASM_DIR_OVERRIDE"])
+        wasm.register_wasm(str(__import__("tempfile").mkdtemp()))
+    finally:
+        viz.set_backend("static")

@@ -60,8 +60,21 @@ def set_backend(backend: str | None = None) -> str:
     if backend in _NEEDS_TRAME and importlib.util.find_spec("trame") is None:
         raise ImportError(f"pyvista backend {backend!r} needs the optional trame packages "
                           f"(pip install -e '.[lab]', which `make setup` does); use 'static' (PNG) instead")
+    if backend in _NEEDS_TRAME:
+        _no_wasm_download()
     pv.set_jupyter_backend(backend)
     return backend
+
+
+def _no_wasm_download() -> None:
+    """No network at run time: pyvista's trame setup registers trame-vtklocal (installed with the lab extra),
+    which otherwise downloads VTK's WebAssembly build from gitlab.kitware.com in a background task. Offline,
+    that task fails and prints its traceback to the kernel's stderr. None of our backends uses it (html/client
+    are vtk.js, server is remote rendering), so point it at an empty local folder unless the user set one."""
+    if not os.environ.get("VTK_WASM_DIR_OVERRIDE"):
+        import tempfile
+
+        os.environ["VTK_WASM_DIR_OVERRIDE"] = tempfile.mkdtemp(prefix="artdeco_no_vtk_wasm_")
 
 
 try:
