@@ -212,22 +212,33 @@ class Detailizer(nn.Module):
 
     def heads(self, v: torch.Tensor, mask: torch.Tensor, offset=(0, 0, 0)) -> tuple[torch.Tensor, torch.Tensor]:
         """Run both networks and the output activations. v: (B,1,k,k,k) -> density (B,1,K,K,K), albedo (B,3,K,K,K)."""
-        act = torch.sigmoid if self.config.density_activation == "sigmoid" else F.softplus
         d_logit, a_logit = self.G_d(v, offset).float(), self.G_a(v, offset).float()
-        if self.config.pos_grid:  # fine-voxel indices of this (possibly cropped) grid, wrapped: the grids tile space
-            ix, iy, iz = [(torch.arange(n, device=d_logit.device) + int(o)) % self.config.pos_grid
-                          for o, n in zip(offset, d_logit.shape[2:])]
-            idx = (ix[:, None, None], iy[None, :, None], iz[None, None, :])  # broadcast to the (X, Y, Z) grid
-            d_logit = d_logit + self._pos(self.pos_density, idx)
-            a_logit = a_logit + self._pos(self.pos_albedo, idx)
-        if self.config.shell_bias:
-            up = F.interpolate(v.float(), scale_factor=self.config.factor, mode="nearest")
-            d_logit = d_logit - self.config.shell_bias * (1.0 - up)
-        density = act(d_logit + self.config.density_bias) * self.config.density_scale * mask
+        ix, iy, iz = [torch.arange(n, device=d_logit.device) + int(o) for o, n in zip(offset, d_logit.shape[2:])]
+        idx = (ix[:, None, None], iy[None, :, None], iz[None, None, :])  # absolute fine indices, broadcast to the grid
+        inside = F.interpolate(v.float(), scale_factor=self.config.factor, mode="nearest") if self.config.shell_bias \
+            else None
+        density, albedo = self.activate(d_logit, a_logit, idx, inside)
+        density = density * mask
         if self.config.solid_interior:
             density = torch.maximum(density, self.solid_interior(v))
-        albedo = torch.sigmoid(a_logit)
         return density, albedo
+
+    def activate(self, d_logit: torch.Tensor, a_logit: torch.Tensor, idx, inside: torch.Tensor | None):
+        """The heads after the CNNs, before the mask: position planes, shell bias, activations (§3.1 + issue 11).
+
+        ``d_logit`` (B, 1, *S), ``a_logit`` (B, 3, *S) at the fine voxels with absolute indices ``idx`` = (ix, iy, iz),
+        broadcastable to S (a grid: S = (X, Y, Z); the sparse path: N points, S = (N,)); ``inside`` (B, 1, *S): 1 where
+        the voxel's coarse voxel is occupied (only read with ``shell_bias``). -> density (B, 1, *S), albedo (B, 3, *S).
+        """
+        cfg = self.config
+        if cfg.pos_grid:  # wrapped: the grids tile space (k = 32 at pos_grid 64)
+            idx = tuple(i % cfg.pos_grid for i in idx)
+            d_logit = d_logit + self._pos(self.pos_density, idx)
+            a_logit = a_logit + self._pos(self.pos_albedo, idx)
+        if cfg.shell_bias:  # the dilation shell of v_m: fine voxels whose coarse voxel is empty
+            d_logit = d_logit - cfg.shell_bias * (1.0 - inside)
+        act = torch.sigmoid if cfg.density_activation == "sigmoid" else F.softplus
+        return act(d_logit + cfg.density_bias) * cfg.density_scale, torch.sigmoid(a_logit)
 
     def solid_interior(self, v: torch.Tensor) -> torch.Tensor:
         """The density floor of ``solid_interior`` (issue 11): (B, 1, k, k, k) -> (B, 1, K, K, K), "full" on the fine

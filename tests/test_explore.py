@@ -127,8 +127,8 @@ def test_editor_explorer_follows_edits(tmp_path):
 def test_interactive_backend_never_downloads_vtk_wasm(monkeypatch):
     """No network at run time: with an interactive backend, trame-vtklocal (installed with the lab extra) must
     not start its download of VTK's WebAssembly build; viz points it at an empty local folder."""
-    import importlib.util
     import os
+    import tempfile
 
     if importlib.util.find_spec("trame_vtklocal") is None:
         pytest.skip("trame-vtklocal not installed")
@@ -145,6 +145,6 @@ def test_interactive_backend_never_downloads_vtk_wasm(monkeypatch):
     try:
         viz.set_backend("html")
         assert os.path.isdir(os.environ["VTK_WASM_DIR_OVERRIDE"])
-        wasm.register_wasm(str(__import__("tempfile").mkdtemp()))
+        wasm.register_wasm(tempfile.mkdtemp())
     finally:
         viz.set_backend("static")

@@ -171,23 +171,6 @@ class FastOutput(NamedTuple):
     sparse: bool  # whether the fine layers ran only where the mask's outputs depend on them
 
 
-def _sparse_heads(model, v_in: torch.Tensor, d: torch.Tensor, a: torch.Tensor, local: torch.Tensor,
-                  offset) -> tuple[torch.Tensor, torch.Tensor]:
-    """:meth:`~artdeco_lite.networks.Detailizer.heads` at N points: logits d (N, 1), a (N, 3) at the crop-local
-    fine voxels ``local`` (N, 3) of the crop ``v_in`` (1, 1, a, b, c) whose corner is at fine ``offset``
-    -> density (N,), albedo (N, 3). The solid interior is added by the caller (a dense floor)."""
-    cfg = model.config
-    if cfg.pos_grid:  # the position planes at the points' absolute indices, wrapped (they tile space)
-        idx = tuple(((local + local.new_tensor(offset)) % cfg.pos_grid).T)
-        d = d + model._pos(model.pos_density, idx)[0].T
-        a = a + model._pos(model.pos_albedo, idx)[0].T
-    if cfg.shell_bias:  # the dilation shell: fine voxels whose coarse voxel is empty
-        c = local // cfg.factor
-        d = d - cfg.shell_bias * (1.0 - v_in[0, 0][c[:, 0], c[:, 1], c[:, 2]].float())[:, None]
-    act = torch.sigmoid if cfg.density_activation == "sigmoid" else F.softplus
-    return act(d[:, 0] + cfg.density_bias) * cfg.density_scale, torch.sigmoid(a)  # §3.1: v_d = act(G_d(v)) * v_m
-
-
 def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool = True,
                    sparse: bool | None = None) -> FastOutput:
     """Inference forward of a :class:`~artdeco_lite.networks.Detailizer` on one grid.
@@ -239,9 +222,11 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
         offset = (f * x0, f * y0, f * z0)
         d, a = [sparse_forward(net, v_in, plan, dtype, offset=offset) for net in (model.G_d, model.G_a)]
         p = tuple((plan.out + plan.out.new_tensor(offset)).T)
-        dens, alb = _sparse_heads(model, v_in, d, a, plan.out, offset)
-        density[0, 0][p] = dens * m_in[0, 0][tuple(plan.out.T)]  # v_d = G_d(v) * v_m: zero outside the mask
-        albedo[0].permute(1, 2, 3, 0)[p] = alb
+        c = plan.out // f  # the points' coarse voxels (crop-local)
+        inside = v_in[0, 0][tuple(c.T)].float()[None, None]  # (1, 1, N)
+        dens, alb = model.activate(d.T[None], a.T[None], p, inside)  # the heads at N points: (1, C, N)
+        density[0, 0][p] = dens[0, 0] * m_in[0, 0][tuple(plan.out.T)]  # v_d = G_d(v) * v_m: zero outside the mask
+        albedo[0].permute(1, 2, 3, 0)[p] = alb[0].T
         if model.config.solid_interior:  # a dense floor, inside the upsampled coarse shape only (so in the mask)
             density[window] = torch.maximum(density[window], model.solid_interior(v_in))
         return FastOutput(density, albedo, path, used, sparse)
