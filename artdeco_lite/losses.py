@@ -10,6 +10,10 @@ and the prior wrapped in ``torch.no_grad`` (it never receives gradients):
 
 * :func:`sds_loss_eps` -- the classic DreamFusion / threestudio form: ``grad = w(t) (eps_hat - eps)``,
   ``target = (x - grad).detach()``, ``loss = 0.5 * sum((x - target)^2) / N``.
+* :func:`sds_loss_ism` -- Interval Score Matching (LucidDreamer, Liang et al. 2024), a DEPARTURE offered for the
+  toy run: x_t is reached by deterministic DDIM *inversion* of the render (unconditional prior), not by fresh
+  noise, and ``grad = w(t) (eps_hat_cfg(x_t, t) - eps_null(x_s, s))`` with s = t - interval. The target then
+  sharpens the texture the render already has instead of drawing a new random one every step.
 * :func:`sds_loss_x0` -- the x0-reconstruction form of Eq. (1) (MVDream, official ART-DECO code):
   ``x0_hat = (x_t - sigma_t eps_hat) / alpha_t``, ``loss = 0.5 * sum((x - x0_hat.detach())^2) / N``.
   Since ``x_t = alpha_t x + sigma_t eps``, ``x - x0_hat = (sigma_t / alpha_t)(eps_hat - eps)``: this *is* SDS with
@@ -26,7 +30,8 @@ import torch
 
 from .guidance import Guidance
 
-__all__ = ["WEIGHTINGS", "SDSOutput", "sample_timesteps", "sds_weight", "sds_loss_eps", "sds_loss_x0",
+__all__ = ["WEIGHTINGS", "SDSOutput", "sample_timesteps", "sds_weight", "sds_loss_eps", "sds_loss_x0", "sds_loss_ism",
+           "ddim_invert", "std_rescale",
            "sds_loss", "mask_loss", "total_loss"]
 
 WEIGHTINGS = ("sds", "uniform", "fantasia3d", "sigma_over_alpha")
@@ -193,25 +198,95 @@ def sds_loss_x0(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: 
     sched = guidance.schedule
     x0_hat = sched.predict_x0(x_t, eps_cfg, t_img)  # (N, C, h, w)
     if recon_std_rescale > 0:
-        v = int(guidance.num_views)
-        x0_text = sched.predict_x0(x_t, eps_text, t_img)
-        grouped = lambda z: z.reshape(-1, v * z[0].numel())  # noqa: E731  (B, V*C*h*w)
-        factor = (grouped(x0_text).std(dim=1) + 1e-8) / (grouped(x0_hat).std(dim=1) + 1e-8)  # (B,)
-        factor = factor.repeat_interleave(v).view(-1, 1, 1, 1)
-        x0_hat = recon_std_rescale * (x0_hat * factor) + (1.0 - recon_std_rescale) * x0_hat
+        x0_hat = std_rescale(x0_hat, sched.predict_x0(x_t, eps_text, t_img), int(guidance.num_views),
+                             recon_std_rescale)
     return _finish(x, x0_hat, t, x0_hat)
 
 
-SDS_FORMS = ("x0", "eps")
+def std_rescale(target: torch.Tensor, target_text: torch.Tensor, num_views: int, r: float) -> torch.Tensor:
+    """``r * target * std(target_text) / std(target) + (1 - r) * target``, the std over each view group (views,
+    channels, pixels). target, target_text (N, C, h, w): the CFG and the text-only targets. The official code's
+    ``recon_std_rescale`` (MVDream), against CFG's over-saturation."""
+    grouped = lambda z: z.reshape(-1, num_views * z[0].numel())  # noqa: E731  (B, V*C*h*w)
+    factor = (grouped(target_text).std(dim=1) + 1e-8) / (grouped(target).std(dim=1) + 1e-8)  # (B,)
+    factor = factor.repeat_interleave(num_views).view(-1, 1, 1, 1)
+    return r * (target * factor) + (1.0 - r) * target
+
+
+def ddim_invert(guidance: Guidance, x: torch.Tensor, t_from: torch.Tensor, t_to: torch.Tensor, null: torch.Tensor,
+                c2w: torch.Tensor | None, n_steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Deterministic DDIM inversion (eta = 0) from ``t_from`` up to ``t_to`` in ``n_steps`` equal steps with the
+    unconditional prior. x (N, C, h, w) at t_from (N,) long; t_to (N,) >= t_from; null (N, ...) the null prompt.
+    Returns (x at t_to, the last eps estimate (N, C, h, w)), both without a graph."""
+    sched = guidance.schedule
+    with torch.no_grad():
+        eps = torch.zeros_like(x)
+        for i in range(n_steps):
+            a = t_from + (t_to - t_from) * i // n_steps
+            b = t_from + (t_to - t_from) * (i + 1) // n_steps
+            eps = guidance.predict_noise(x, a, null, c2w)
+            x = sched.add_noise(sched.predict_x0(x, eps, a), eps, b)  # x_b = alpha_b x0_hat(x_a) + sigma_b eps
+    return x, eps
+
+
+def sds_loss_ism(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: torch.Tensor | None,
+                 t_range: tuple[float, float] = (0.02, 0.5), guidance_scale: float = 7.5, interval: float = 0.08,
+                 inversion_steps: int = 2, generator: torch.Generator | None = None,
+                 t: torch.Tensor | None = None, recon_std_rescale: float = 0.0) -> SDSOutput:
+    """Interval Score Matching (LucidDreamer, Liang et al. CVPR 2024, Eq. (13)); DEPARTURE from the paper's SDS.
+
+    x_0 (the render) is inverted with unconditional DDIM to x_s (``inversion_steps`` steps, s = t - interval T),
+    then one more inversion step gives x_t. ``grad = w(t) (eps_cfg(x_t, t) - eps_null(x_s, s))`` with
+    ``w = sigma_t / alpha_t`` (the x0 form's weight, so the lr of the x0 form carries over). No fresh noise: two
+    steps that see the same render see the same x_t, and the target does not re-draw a random texture phase.
+    Costs ``inversion_steps + 1`` unconditional prior calls on top of the CFG pair.
+
+    Parameters are those of :func:`sds_loss_eps`, plus ``interval`` (fraction of T; official delta_t = 80 of 1000
+    -> 0.08), ``inversion_steps`` (official up to 5 steps of 200; our t <= 0.5 T needs 2) and
+    ``recon_std_rescale`` (as in :func:`sds_loss_x0`, applied to the target ``x - grad``; LucidDreamer has none).
+    """
+    if not 0.0 < interval < 1.0 or int(inversion_steps) != inversion_steps or inversion_steps < 1:
+        raise ValueError(f"ISM needs 0 < interval < 1 and inversion_steps >= 1; got {interval!r}, {inversion_steps!r}")
+    b, cond_n = _check_inputs(guidance, rgb, cond, c2w)
+    x = guidance.encode_images(rgb.float())  # (N, C, h, w)
+    sched = guidance.schedule
+    if t is None:
+        t = sample_timesteps(t_range, b, sched.num_steps, generator)
+    t = torch.as_tensor(t, dtype=torch.long).reshape(-1)
+    if t.shape[0] != b:
+        raise ValueError(f"t must have one entry per view group (B = {b}); got shape {tuple(t.shape)}")
+    t_img = t.repeat_interleave(guidance.num_views).to(x.device)  # (N,)
+    s_img = (t_img - int(round(interval * sched.num_steps))).clamp(min=0)  # (N,) s = t - delta_t
+    null = guidance.null_cond(cond_n.device)
+    null = null.expand(x.shape[0], *null.shape[1:]) if null.shape[0] == 1 else null
+    with torch.no_grad():
+        x_s, _ = ddim_invert(guidance, x.detach(), torch.zeros_like(s_img), s_img, null, c2w, int(inversion_steps))
+        x_t, eps_s = ddim_invert(guidance, x_s, s_img, t_img, null, c2w, 1)  # eps_s = eps_null(x_s, s)
+        eps_cfg, eps_text, _ = guidance.predict_noise_cfg(x_t, t_img, cond_n, c2w, guidance_scale)
+        a, sg = sched.alpha_sigma(t_img, like=x)
+        target = x.detach() - torch.nan_to_num((sg / a) * (eps_cfg - eps_s))
+        if recon_std_rescale > 0:  # as in the x0 form: the text-only target's std per group
+            target_text = x.detach() - torch.nan_to_num((sg / a) * (eps_text - eps_s))
+            target = std_rescale(target, target_text, int(guidance.num_views), recon_std_rescale)
+        x0_hat = sched.predict_x0(x_t, eps_cfg, t_img)
+    return _finish(x, target, t, x0_hat)
+
+
+SDS_FORMS = ("x0", "eps", "ism")
 
 
 def sds_loss(form: str, guidance: Guidance, rgb, cond, c2w, *, t_range, guidance_scale, generator=None,
-             weighting: str = "sds", recon_std_rescale: float = 0.5, t=None) -> SDSOutput:
-    """Dispatch to :func:`sds_loss_x0` (``form="x0"``, official) or :func:`sds_loss_eps` (``form="eps"``)."""
+             weighting: str = "sds", recon_std_rescale: float = 0.5, t=None, ism_interval: float = 0.08,
+             ism_inversion_steps: int = 2) -> SDSOutput:
+    """Dispatch to :func:`sds_loss_x0` (``form="x0"``, official), :func:`sds_loss_eps` (``form="eps"``) or
+    :func:`sds_loss_ism` (``form="ism"``)."""
     if form == "x0":
         return sds_loss_x0(guidance, rgb, cond, c2w, t_range, guidance_scale, recon_std_rescale, generator, t)
     if form == "eps":
         return sds_loss_eps(guidance, rgb, cond, c2w, t_range, guidance_scale, weighting, generator, t)
+    if form == "ism":
+        return sds_loss_ism(guidance, rgb, cond, c2w, t_range, guidance_scale, ism_interval, ism_inversion_steps,
+                            generator, t, recon_std_rescale)
     raise ValueError(f"SDS form must be one of {SDS_FORMS}; got {form!r}")
 
 

@@ -79,7 +79,8 @@ def render_losses(density, albedo, occupancy, target, guidance: Guidance, cond, 
     lam = cfg.lambda_reg_scale * sched.lambda_reg(step)  # scale: the lambda_reg ablation (Table 2)
     sds = sds_loss(cfg.sds_form, guidance, out.rgb, cond, cams.c2w.to(out.rgb.device), t_range=(t_min, t_max),
                    guidance_scale=cfg.guidance_scale, generator=gen, weighting=cfg.weighting,
-                   recon_std_rescale=cfg.recon_std_rescale)
+                   recon_std_rescale=cfg.recon_std_rescale, ism_interval=cfg.ism_interval,
+                   ism_inversion_steps=cfg.ism_inversion_steps)
     reg = mask_loss(out.opacity, m_hat)
     loss = total_loss(sds.loss, reg, lam)
     info = {"step": step, "stage": sched.stage(step), "loss": float(loss.detach()), "sds": float(sds.loss.detach()),

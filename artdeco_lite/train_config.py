@@ -78,9 +78,16 @@ class TrainConfig:
     weight_decay: float = 0.01  # AdamW weight decay (torch default, as threestudio leaves it)
     guidance_scale: float = 7.5  # CFG scale s. DEPARTURE: official MVDream 50; with the toy prior CFG 50 gives
     # over-saturated x0_hat (in [-11, 6] instead of [-1, 1]) and black detailizers, CFG 15 emptied thin parts
-    sds_form: str = "x0"  # "x0" (Eq. (1), official) or "eps" (classic SDS)
+    sds_form: str = "ism"  # DEPARTURE: "ism" = Interval Score Matching (LucidDreamer; losses.sds_loss_ism): x_t by
+    # DDIM inversion of the render instead of fresh noise. With the official "x0" (Eq. (1)) every step's fresh noise
+    # re-draws the texture at a random phase and the network learns the mean colour (wood 0.32, brick 0.52 of the
+    # truth's texture); ISM sharpens the texture the render already has (2.3 and 4.7; brick's courses at the
+    # truth's scale, data/README.md "Detailizers"). "eps" = classic SDS
+    ism_interval: float = 0.08  # ISM only: s = t - 0.08 T (LucidDreamer delta_t = 80 of 1000)
+    ism_inversion_steps: int = 2  # ISM only: unconditional DDIM steps from the render to x_s (LucidDreamer: <= 5)
     weighting: str = "sds"  # w(t) of the eps form: "sds", "uniform", "fantasia3d", "sigma_over_alpha"
-    recon_std_rescale: float = 0.5  # x0 form: blend of the std-rescaled x0_hat (official 0.5)
+    recon_std_rescale: float = 0.5  # x0 and ism forms: blend of the std-rescaled target (official 0.5, x0 form only);
+    # with ISM at CFG 7.5 and no rescale the bricks went black-red with white bands
     t_fixed: tuple[float, float] | None = (0.02, 0.5)  # DEPARTURE: t ~ U(0.02, 0.5) every step instead of the official
     # ramps from 0.98 (large t re-draws the texture at a new random phase every step); None = the official ramps
     lambda_reg_scale: float = 30.0  # lambda_reg(step) = scale * the official schedule (1e4 -> 10 in stage 1,
@@ -144,6 +151,9 @@ class TrainConfig:
             self.t_fixed = tuple(float(x) for x in self.t_fixed)
             if len(self.t_fixed) != 2 or not 0.0 < self.t_fixed[0] <= self.t_fixed[1] < 1.0:
                 bad("t_fixed", "must be None or (t_min, t_max) with 0 < t_min <= t_max < 1")
+        if not 0.0 < self.ism_interval < 1.0 or self.ism_inversion_steps < 1:
+            raise ValueError(f"ism_interval must lie in (0, 1) and ism_inversion_steps be >= 1; got "
+                             f"{self.ism_interval}, {self.ism_inversion_steps}")
         if not 0.0 <= self.recon_std_rescale <= 1.0:
             bad("recon_std_rescale", "must lie in [0, 1]")
         if not 0.0 <= self.lambda_reg_scale < float("inf"):

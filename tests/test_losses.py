@@ -4,8 +4,8 @@ import torch
 import torch.nn as nn
 
 from artdeco_lite.guidance import GaussianGuidance, Guidance
-from artdeco_lite.losses import (mask_loss, sample_timesteps, sds_loss, sds_loss_eps, sds_loss_x0, sds_weight,
-                                 total_loss)
+from artdeco_lite.losses import (ddim_invert, mask_loss, sample_timesteps, sds_loss, sds_loss_eps, sds_loss_ism,
+                                 sds_loss_x0, sds_weight, total_loss)
 
 PROMPT = "a red chair"
 S0 = 0.1  # prior std
@@ -120,7 +120,7 @@ class TinyLearnedPrior(Guidance):
         return self.net(x_t) + self.embed(cond)[:, :, None, None]
 
 
-@pytest.mark.parametrize("form", ["x0", "eps"])
+@pytest.mark.parametrize("form", ["x0", "eps", "ism"])
 def test_gradient_reaches_generator_not_prior(form):
     torch.manual_seed(0)
     prior = TinyLearnedPrior()
@@ -213,3 +213,83 @@ def test_null_prompt_is_encoded_once_not_every_sds_step():
     assert g.calls == [("a chair",), ("",)]  # the null prompt: encoded at the first step, then cached
     assert torch.equal(cached, run(uncached, forget=True)) and uncached.calls.count(("",)) == 5
     assert not any("null" in k for k in g.state_dict())  # a plain attribute, not a buffer: checkpoints unchanged
+
+
+# ---------------------------------------------------------------------------------------- ISM (LucidDreamer)
+def test_ddim_inversion_follows_the_exact_gaussian_flow():
+    """For x_0 ~ N(mu, s^2) the probability-flow ODE keeps the standardised value of x_t ~ N(alpha_t mu,
+    alpha_t^2 s^2 + sigma_t^2). The inversion starts at t = 0 (sigma_0 = 0.029, not 0), so
+    x_t = alpha_t mu + d_t (x - alpha_0 mu) / d_0 with d_t = sqrt(alpha_t^2 s^2 + sigma_t^2).
+    Many small DDIM inversion steps must land there."""
+    guid = make_guidance()
+    null = guid.encode_prompt([PROMPT]).expand(8)
+    x0 = make_rgb().detach() * 2 - 1
+    t0, t1 = torch.zeros(8, dtype=torch.long), torch.full((8,), 400)
+    x_t, _ = ddim_invert(guid, x0, t0, t1, null, None, 400)
+    a, s = guid.schedule.alpha_sigma(t1, like=x0)
+    mu = guid.mu[guid.prompts.index(PROMPT)]
+    a0, s0 = guid.schedule.alpha_sigma(t0, like=x0)
+    exact = a * mu + (a**2 * S0**2 + s**2).sqrt() * (x0 - a0 * mu) / (a0**2 * S0**2 + s0**2).sqrt()
+    assert (x_t - exact).abs().max() < 0.02 * exact.abs().max()
+    coarse, _ = ddim_invert(guid, x0, t0, t1, null, None, 1)  # one step is a different (worse) answer
+    assert (coarse - exact).abs().max() > 5 * (x_t - exact).abs().max()
+    same, _ = ddim_invert(guid, x0, t1, t1, null, None, 2)  # zero interval: x unchanged
+    assert torch.allclose(same, x0, atol=1e-6)
+
+
+def test_ism_uses_no_fresh_noise_and_seeks_the_mode():
+    guid = make_guidance()
+    cond = guid.encode_prompt([PROMPT])
+    rgb = make_rgb()
+    t = torch.tensor([300, 120])
+    g1, g2 = (sds_loss_ism(guid, rgb, cond, None, guidance_scale=1.0, t=t,
+                           generator=torch.Generator().manual_seed(s)).grad for s in (0, 1))
+    assert torch.equal(g1, g2)  # the same render and t give the same gradient, whatever the generator
+    x0_1, x0_2 = (sds_loss_x0(guid, rgb, cond, None, guidance_scale=1.0, t=t,
+                              generator=torch.Generator().manual_seed(s)).grad for s in (0, 1))
+    assert not torch.allclose(x0_1, x0_2)  # the x0 form draws fresh noise
+    # gradient descent on the image under ISM (a wide Gaussian, std 0.5: few DDIM steps follow its flow closely).
+    # With the null prompt the fixed point is the mode 0; with a prompt, ISM follows eps_c - eps_null: the image
+    # turns exactly toward the prompt's mean, and overshoots its length (the interval term is a weak restoring
+    # force of order `interval`). Plain SDS would stop at the mean.
+    wide = GaussianGuidance({PROMPT: guid.mu[guid.prompts.index(PROMPT)]}, std=0.5, num_views=4)
+    mu = wide.mu[wide.prompts.index(PROMPT)]
+    for prompt in ("", PROMPT):
+        x = rgb.detach() * 2 - 1
+        gen = torch.Generator().manual_seed(0)
+        for _ in range(150):
+            x = x - 2.0 * sds_loss_ism(wide, (x + 1) / 2, wide.encode_prompt([prompt]), None, guidance_scale=1.0,
+                                       generator=gen).grad  # lr 1, d x / d rgb = 2
+        if prompt == "":
+            assert float(x.norm()) < 1e-3 * float(rgb.norm())
+        else:
+            assert float(torch.cosine_similarity(x.flatten(1), mu.flatten()[None]).min()) > 0.99
+            assert float(x.flatten(1).norm(dim=1).min()) > float(mu.norm())
+
+
+def test_ism_std_rescale_matches_text_target_std_per_group():
+    guid = make_guidance()
+    cond = guid.encode_prompt([PROMPT])
+    rgb = make_rgb()
+    t = torch.tensor([300, 450])
+    x = rgb.detach() * 2 - 1
+
+    def target(scale, r):  # the target the loss pulls x toward: x - grad
+        return x - sds_loss_ism(guid, rgb, cond, None, guidance_scale=scale, t=t, recon_std_rescale=r).grad
+
+    std = lambda z: z.reshape(2, -1).std(dim=1)  # noqa: E731  per 4-view group
+    text_only, raw, full, half = target(1.0, 0.0), target(7.5, 0.0), target(7.5, 1.0), target(7.5, 0.5)
+    torch.testing.assert_close(std(full), std(text_only), rtol=1e-4, atol=1e-6)
+    assert not torch.allclose(std(raw), std(text_only), rtol=1e-2)
+    torch.testing.assert_close(half, 0.5 * (raw + full), rtol=1e-5, atol=1e-5)
+    via_dispatch = sds_loss("ism", guid, rgb, cond, None, t_range=(0.02, 0.5), guidance_scale=7.5, t=t,
+                            recon_std_rescale=0.5).grad
+    torch.testing.assert_close(x - via_dispatch, half, rtol=1e-5, atol=1e-5)
+
+
+def test_ism_bad_arguments():
+    guid = make_guidance()
+    cond = guid.encode_prompt([PROMPT])
+    for kw in (dict(interval=0.0), dict(interval=1.0), dict(inversion_steps=0)):
+        with pytest.raises(ValueError, match="ISM needs"):
+            sds_loss_ism(guid, make_rgb(), cond, None, **kw)

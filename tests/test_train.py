@@ -158,6 +158,7 @@ def test_per_shape_baseline():
     (dict(recon_std_rescale=2.0), "recon_std_rescale"), (dict(mask_target="box"), "mask_target"),
     (dict(random_background_p=-0.1), "random_background_p"), (dict(k=3), "k"), (dict(categories=()), "categories"),
     (dict(num_threads=0), "num_threads"), (dict(bf16="yes"), "bf16"),
+    (dict(ism_interval=0.0), "ism_interval"), (dict(ism_inversion_steps=0), "ism_interval"),
     # wrong kinds (a --set or config-file value): a ValueError naming the field, never a TypeError
     (dict(lr="abc"), "lr must be a finite number"), (dict(k=[16]), "k must be an integer"),
     (dict(betas=5), "betas"), (dict(categories="chair"), "categories"), (dict(prompt=3), "prompt"),
