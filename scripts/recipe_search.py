@@ -7,6 +7,10 @@ The overrides are relative to the TrainConfig defaults (the shipped recipe). Wri
 (run folder: config.json, metrics.jsonl, previews) and outputs/recipe_search/sheet_NAME.png: the truth row above the
 output row, 4 canonical views of 4 unseen test shapes. The failure gallery in data/results/gallery/ came from these
 runs (data/README.md lists each one's overrides); one run is ~0.6-1 s per step on one thread.
+
+    python scripts/recipe_search.py --compare OUT.png STYLE CATEGORY LABEL=CKPT.pt [LABEL=CKPT.pt ...]
+
+draws the truth above several trained detailizers on the same 4 unseen shapes (the x0-vs-ISM gallery sheets).
 """
 from __future__ import annotations
 
@@ -33,28 +37,47 @@ from artdeco_lite.train_config import TrainConfig  # noqa: E402
 OUT = REPO / "outputs" / "recipe_search"
 
 
-def sheet(rows, path: Path, title: str) -> None:
-    """rows: [(truth views (4,3,H,W), output views (4,3,H,W))] per shape -> one PNG, truth above output."""
+def sheet(rows, path: Path, title: str, labels=("truth", "output")) -> None:
+    """rows: [(views (4,3,H,W), ...) per shape], one tuple entry per label -> one PNG, one row per label."""
     from matplotlib.figure import Figure
 
-    n = 4 * len(rows)
-    fig = Figure(figsize=(0.8 * n, 1.9))
-    axes = fig.subplots(2, n, squeeze=False)
-    for s, (truth, out) in enumerate(rows):
+    n, r_n = 4 * len(rows), len(labels)
+    fig = Figure(figsize=(0.8 * n, 0.25 + 0.83 * r_n))
+    axes = fig.subplots(r_n, n, squeeze=False)
+    for s, per_label in enumerate(rows):
         for v in range(4):
-            for r, views in enumerate((truth, out)):
+            for r, views in enumerate(per_label):
                 ax = axes[r, 4 * s + v]
                 ax.imshow(views[v].permute(1, 2, 0).clamp(0, 1).numpy(), interpolation="nearest")
                 ax.set_xticks([]), ax.set_yticks([])
-    axes[0, 0].set_ylabel("truth", fontsize=7), axes[1, 0].set_ylabel("output", fontsize=7)
+    for r, label in enumerate(labels):
+        axes[r, 0].set_ylabel(label, fontsize=7)
     fig.suptitle(title, fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
 
 
+def compare(path: Path, style: str, category: str, checkpoints: dict, title: str) -> None:
+    """The truth (seed 1) above each trained detailizer of ``checkpoints`` ({label: .pt path}) on 4 unseen test
+    shapes of ``category``, 96 px renders -> one PNG."""
+    from artdeco_lite.api import load_detailizer
+
+    dets = {label: load_detailizer(ck) for label, ck in checkpoints.items()}
+    rows = [(render_views(*apply_style(style, v, seed=1), size=96),
+             *(render_views(*d.detailize(v), size=96) for d in dets.values()))
+            for _, v in test_shapes(category, 4, 16)]
+    sheet(rows, path, title, labels=("truth", *dets))
+
+
 def main(argv=None) -> int:
-    name, style, category, over = (argv or sys.argv[1:])[:4]
+    argv = list(argv or sys.argv[1:])
+    if argv and argv[0] == "--compare":  # --compare OUT.png STYLE CATEGORY LABEL=CKPT.pt [LABEL=CKPT.pt ...]
+        out, style, category, *pairs = argv[1:]
+        compare(Path(out), style, category, dict(p.split("=", 1) for p in pairs), f"{style} {category}: truth vs "
+                + " vs ".join(p.split("=", 1)[0] for p in pairs) + " (4 unseen test shapes)")
+        return 0
+    name, style, category, over = argv[:4]
     over = json.loads(over)
     torch.set_num_threads(1)
     cfg = TrainConfig(prompt=make_prompt(style, category), category=category, out_dir=str(OUT / name),

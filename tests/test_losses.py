@@ -261,7 +261,7 @@ def test_ism_uses_no_fresh_noise_and_seeks_the_mode():
             x = x - 2.0 * sds_loss_ism(wide, (x + 1) / 2, wide.encode_prompt([prompt]), None, guidance_scale=1.0,
                                        generator=gen).grad  # lr 1, d x / d rgb = 2
         if prompt == "":
-            assert float(x.norm()) < 1e-3 * float(rgb.norm())
+            assert float(x.norm()) < 1e-3 * float(rgb.detach().norm())
         else:
             assert float(torch.cosine_similarity(x.flatten(1), mu.flatten()[None]).min()) > 0.99
             assert float(x.flatten(1).norm(dim=1).min()) > float(mu.norm())
