@@ -6,7 +6,8 @@
 
 The step is the trainer's (:mod:`artdeco_lite.train`): coarse chair (k=16) -> Detailizer (w=8, both CNNs) ->
 K=64 density/albedo -> ``render_losses`` (4 MVDream-style views at 64x64, 64 samples per ray, coarse-mask
-render, one prior forward with CFG on 2 x 4 images, x0-form SDS + mask loss, Eq. (3)) -> backward -> AdamW step.
+render, the recipe's SDS (``TrainConfig().sds_form``: ISM = 3 unconditional prior passes on 4 images for the DDIM
+inversion + one CFG pass on 2 x 4 images) + mask loss, Eq. (3)) -> backward -> AdamW step.
 The prior is the shipped toy prior when ``data/toy_prior/toy_prior.pt`` exists, else an untrained
 ``ToyMVDiffusion`` of the same architecture (same cost; the table says which).
 
@@ -18,7 +19,7 @@ Paths (same shape, seeds, cameras, t and noise):
   native bf16 (``use_bf16_for``; see ``fastpath.describe()``), renderer with empty-space skipping (default).
 
 Phases (CPU seconds): ``cnn_fwd`` both CNNs + mask; ``render_fwd`` the renderer calls (fields + coarse mask);
-``prior_fwd`` the prior's CFG forward (``predict_noise_cfg``, identical in both paths); ``loss_rest`` the rest of
+``prior_fwd`` every prior forward (``predict_noise``, identical in both paths); ``loss_rest`` the rest of
 ``render_losses`` (cameras, encoding, SDS and mask losses); ``render_bwd`` the backward down to the renderer's
 float inputs (renderer + losses); ``cnn_bwd`` the rest of the backward (both CNNs); ``optimizer`` AdamW.
 
@@ -77,8 +78,8 @@ def load_prior():
 @contextlib.contextmanager
 def instrumented(path: str, guidance, clock, spent: dict):
     """Patch what the trainer's ``render_losses`` calls: the naive path renders densely (``skip_empty=False``);
-    both paths add the ``clock`` time of the renderer calls to ``spent["render_fwd"]`` and of the prior's
-    CFG forward to ``spent["prior_fwd"]``."""
+    both paths add the ``clock`` time of the renderer calls to ``spent["render_fwd"]`` and of every prior
+    forward (``predict_noise``: the CFG pair, and ISM's unconditional inversion passes) to ``spent["prior_fwd"]``."""
     def timed(fn, key):
         def wrapper(*a, **kw):
             t0 = clock()
@@ -94,7 +95,7 @@ def instrumented(path: str, guidance, clock, spent: dict):
               else render_mod.render_coarse_opacity)
     with mock.patch.object(train_mod, "render", timed(rend, "render_fwd")), \
             mock.patch.object(train_mod, "render_coarse_opacity", timed(coarse, "render_fwd")), \
-            mock.patch.object(guidance, "predict_noise_cfg", timed(guidance.predict_noise_cfg, "prior_fwd")):
+            mock.patch.object(guidance, "predict_noise", timed(guidance.predict_noise, "prior_fwd")):
         yield
 
 
