@@ -36,8 +36,9 @@ def prior(size=16, cls=GainGaussian):
     return cls({PROMPT: mu}, std=0.2, num_views=4)
 
 
-# The paper's plain heads and schedules (the toy defaults' departures off), for tests about the method itself.
+# The paper's plain heads, SDS form and schedules (the toy defaults' departures off), for tests about the method itself.
 PAPER_HEADS = dict(pos_grid=0, coord_features=0, density_activation="softplus", density_scale=1.0, density_bias=0.0,
+                   sds_form="x0",
                    solid_interior=0, shell_bias=0.0, t_fixed=None, lambda_reg_scale=1.0)
 
 
