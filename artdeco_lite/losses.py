@@ -113,22 +113,30 @@ def _check_inputs(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w
     return b, cond_n
 
 
-def _denoise(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t):
-    """Shared part of both forms: encode, pick t per group, add noise, run the prior with CFG (no grad).
+def _prepare(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t):
+    """Shared by every form: validate, encode, pick one t per view group.
 
-    Returns x (N,C,h,w, differentiable), t (B,), t per image (N,), eps, x_t, eps_cfg, eps_text.
+    Returns x (N,C,h,w, differentiable), cond (N, ...), t (B,), t per image (N,).
     """
     b, cond_n = _check_inputs(guidance, rgb, cond, c2w)
     if not guidance_scale >= 0:
         raise ValueError(f"guidance_scale must be >= 0; got {guidance_scale!r}")
     x = guidance.encode_images(rgb.float())  # (N, C, h, w) in the prior's space
-    num_steps = guidance.schedule.num_steps
     if t is None:
-        t = sample_timesteps(t_range, b, num_steps, generator)
+        t = sample_timesteps(t_range, b, guidance.schedule.num_steps, generator)
     t = torch.as_tensor(t, dtype=torch.long).reshape(-1)
     if t.shape[0] != b:
         raise ValueError(f"t must have one entry per view group (B = {b}); got shape {tuple(t.shape)}")
     t_img = t.repeat_interleave(guidance.num_views).to(x.device)  # (N,) one t shared by a group's views
+    return x, cond_n, t, t_img
+
+
+def _denoise(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t):
+    """Shared part of the x0 and eps forms: :func:`_prepare`, add fresh noise, run the prior with CFG (no grad).
+
+    Returns x (N,C,h,w, differentiable), t (B,), t per image (N,), eps, x_t, eps_cfg, eps_text.
+    """
+    x, cond_n, t, t_img = _prepare(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t)
     gen_device = generator.device if generator is not None else "cpu"
     with torch.no_grad():  # the prior is frozen: no graph through it, ever
         eps = torch.randn(x.shape, generator=generator, device=gen_device).to(x.device, x.dtype)
@@ -247,15 +255,8 @@ def sds_loss_ism(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w:
     """
     if not 0.0 < interval < 1.0 or int(inversion_steps) != inversion_steps or inversion_steps < 1:
         raise ValueError(f"ISM needs 0 < interval < 1 and inversion_steps >= 1; got {interval!r}, {inversion_steps!r}")
-    b, cond_n = _check_inputs(guidance, rgb, cond, c2w)
-    x = guidance.encode_images(rgb.float())  # (N, C, h, w)
+    x, cond_n, t, t_img = _prepare(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t)
     sched = guidance.schedule
-    if t is None:
-        t = sample_timesteps(t_range, b, sched.num_steps, generator)
-    t = torch.as_tensor(t, dtype=torch.long).reshape(-1)
-    if t.shape[0] != b:
-        raise ValueError(f"t must have one entry per view group (B = {b}); got shape {tuple(t.shape)}")
-    t_img = t.repeat_interleave(guidance.num_views).to(x.device)  # (N,)
     s_img = (t_img - int(round(interval * sched.num_steps))).clamp(min=0)  # (N,) s = t - delta_t
     null = guidance.null_cond(cond_n.device)
     null = null.expand(x.shape[0], *null.shape[1:]) if null.shape[0] == 1 else null
