@@ -80,10 +80,23 @@ class UpsampleCNN(nn.Module):
             if i < n - 1:
                 x = F.leaky_relu(x, self.slope, inplace=not x.requires_grad)
             if i == n - 2 and self.mix is not None:
-                ff = fourier_coords(x.shape[2:], self.coord_features, offset, x.device).to(x.dtype)
-                x = torch.cat([x, ff.expand(x.shape[0], -1, -1, -1, -1)], 1)
-                x = F.leaky_relu(self.mix(x), self.slope)
+                x = F.leaky_relu(self.mix_coords(x, offset), self.slope)
         return x
+
+    def mix_coords(self, x: torch.Tensor, offset=(0, 0, 0)) -> torch.Tensor:
+        """``self.mix(cat([x, fourier_coords(...)], 1))`` without the concatenation: (B, 2w, X, Y, Z) -> (B, 2w, X,
+        Y, Z). Same math: a GEMM over x's channels plus the features' part, which is separable (each feature
+        depends on one axis), so it is three small (2w, size) products broadcast over the grid. On the CPU a 1^3
+        Conv3d takes the slow im2col path and the cat copies 36 expanded feature channels: this is ~3x less work
+        for the step's backward (benchmarks/train_step.py)."""
+        w = self.mix.weight[:, :, 0, 0, 0]  # (2w, C + 6n)
+        c, m = x.shape[1], 2 * self.coord_features
+        y = torch.einsum("oc,bcxyz->boxyz", w[:, :c].to(x.dtype), x)
+        for axis, (size, off) in enumerate(zip(x.shape[2:], offset)):
+            f = fourier_axis(size, self.coord_features, off, x.device).to(w.dtype)  # (2n, size)
+            part = w[:, c + axis * m:c + (axis + 1) * m] @ f  # (2w, size)
+            y = y + part.to(y.dtype).view(1, -1, *_axis_view(axis, size))
+        return y + self.mix.bias.to(y.dtype).view(1, -1, 1, 1, 1)
 
     def num_params(self) -> int:
         return sum(p.numel() for p in self.parameters())
@@ -105,19 +118,27 @@ def fourier_features_at(coords: torch.Tensor, n: int) -> torch.Tensor:
     return torch.stack(feats, 1)
 
 
-def fourier_coords(shape, n: int, offset=(0, 0, 0), device=None) -> torch.Tensor:
-    """(1, 6n, X, Y, Z) sin/cos of 2 pi (i + 0.5) / P_j per axis, periods P_j = 4 * 2^(j/2) fine voxels."""
+def fourier_axis(size: int, n: int, offset: int = 0, device=None) -> torch.Tensor:
+    """One axis of :func:`fourier_coords`: (2n, size) float32, rows sin, cos of 2 pi (i + offset + 0.5) / P_j."""
+    i = torch.arange(size, dtype=torch.float32, device=device) + offset + 0.5
     feats = []
-    periods = fourier_periods(n)
-    for axis, (size, off) in enumerate(zip(shape, offset)):
-        i = torch.arange(size, dtype=torch.float32, device=device) + off + 0.5
-        view = [1, 1, 1]
-        view[axis] = size
-        for p in periods:
-            a = (2 * torch.pi / p) * i
-            for f in (torch.sin(a), torch.cos(a)):
-                feats.append(f.view(view).expand(*shape))
-    return torch.stack(feats)[None]
+    for p in fourier_periods(n):
+        a = (2 * torch.pi / p) * i
+        feats += [torch.sin(a), torch.cos(a)]
+    return torch.stack(feats)
+
+
+def fourier_coords(shape, n: int, offset=(0, 0, 0), device=None) -> torch.Tensor:
+    """(1, 6n, X, Y, Z) sin/cos of 2 pi (i + 0.5) / P_j per axis, periods P_j = 4 * 2^(j/2) fine voxels (axis x
+    first, then y, z; the channel order :meth:`UpsampleCNN.mix_coords` and the sparse path assume)."""
+    feats = [fourier_axis(size, n, off, device).view(2 * n, *_axis_view(axis, size)).expand(-1, *shape)
+             for axis, (size, off) in enumerate(zip(shape, offset))]
+    return torch.cat(feats)[None]
+
+
+def _axis_view(axis: int, size: int) -> tuple[int, int, int]:
+    """(size, 1, 1), (1, size, 1) or (1, 1, size): a per-axis vector broadcast over a 3D grid."""
+    return tuple(size if a == axis else 1 for a in range(3))
 
 
 def receptive_field_of(layers) -> int:

@@ -141,6 +141,12 @@ def use_bf16_for(cfg: TrainConfig, device: torch.device) -> bool:
     return choose_path(None) == BF16_PATH
 
 
+def cnn_layout(device: torch.device) -> torch.memory_format:
+    """The CNNs' memory format in training: channels_last_3d on the CPU, where oneDNN's fast 3D kernels want it
+    (bf16, and fp32 too: both CNNs' forward + backward ~1.2x faster on an AVX2 CPU), else the default."""
+    return torch.channels_last_3d if device.type == "cpu" else torch.contiguous_format
+
+
 def _load_shapes(cfg: TrainConfig, shapes) -> torch.Tensor:
     """Stage-2 training set ``shapes`` as (S, 1, k, k, k) float."""
     if shapes is None:
@@ -227,8 +233,8 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
     torch.manual_seed(cfg.seed)  # network init
     model = Detailizer(detailizer_config(cfg)).to(device)
     use_bf16 = use_bf16_for(cfg, device)
-    layout = torch.channels_last_3d if use_bf16 and device.type == "cpu" else torch.contiguous_format
-    model.to(memory_format=layout)  # oneDNN's fast bf16 kernels want channels_last_3d
+    layout = cnn_layout(device)
+    model.to(memory_format=layout)
     distributed.broadcast_parameters(model, ctx)  # every rank starts from rank 0's weights
     opt = make_optimizer(model, cfg)
     gen = torch.Generator().manual_seed(distributed.rank_seed(cfg.seed, ctx))  # each rank its own shapes/cameras

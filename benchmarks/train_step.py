@@ -15,8 +15,9 @@ Paths (same shape, seeds, cameras, t and noise):
 
 * ``naive``  -- dense fp32 CNNs in the default layout, dense renderer (``skip_empty=False``: every sample of
   every ray through the [-1,1]^3 box);
-* ``fast``   -- what ``train_detailizer`` does: bf16 autocast + channels_last_3d weights/input where the CPU has
-  native bf16 (``use_bf16_for``; see ``fastpath.describe()``), renderer with empty-space skipping (default).
+* ``fast``   -- what ``train_detailizer`` does: channels_last_3d weights/input (``cnn_layout``), bf16 autocast
+  where the CPU has native bf16 (``use_bf16_for``; see ``fastpath.describe()``), renderer with empty-space
+  skipping (default).
 
 Phases (CPU seconds): ``cnn_fwd`` both CNNs + mask; ``render_fwd`` the renderer calls (fields + coarse mask);
 ``prior_fwd`` every prior forward (``predict_noise``, identical in both paths); ``loss_rest`` the rest of
@@ -55,7 +56,7 @@ from artdeco_lite.networks import Detailizer, DetailizerConfig
 from artdeco_lite.schedules import CurriculumSchedules
 from artdeco_lite.toy.shapes import simple_shape
 from artdeco_lite.toy.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, load_toy_prior
-from artdeco_lite.train import TrainConfig, coarse_target, render_losses, use_bf16_for
+from artdeco_lite.train import TrainConfig, cnn_layout, coarse_target, render_losses, use_bf16_for
 
 # the modules themselves (``artdeco_lite.render`` is also the name of a function the package re-exports)
 render_mod = importlib.import_module("artdeco_lite.render")
@@ -105,7 +106,7 @@ class Run:
     def __init__(self, path: str, cfg: TrainConfig, guidance, seed: int = 0):
         self.path, self.cfg, self.guidance = path, cfg, guidance
         self.bf16 = path == "fast" and use_bf16_for(cfg, torch.device("cpu"))
-        self.layout = torch.channels_last_3d if self.bf16 else torch.contiguous_format
+        self.layout = cnn_layout(torch.device("cpu")) if path == "fast" else torch.contiguous_format
         torch.manual_seed(seed)
         self.model = Detailizer(DetailizerConfig(width=cfg.width, factor=cfg.factor,
                                                  mask_dilate=cfg.mask_dilate)).to(memory_format=self.layout).train()

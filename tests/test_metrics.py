@@ -251,3 +251,19 @@ def test_speckle_separates_per_voxel_noise_from_the_truth_and_flat_colour(style)
     rng = np.random.default_rng(0)
     noisy = np.clip(a + rng.normal(0, 0.15, a.shape[:3] + (1,)), 0, 1).astype(np.float32)  # per-voxel brightness
     assert _relative(evaluation, d, noisy, v, truth)["speckle"] > 2.5
+
+
+def test_carving_visibility_wood_grooves_hide_in_albedo_only_renders_brick_and_golden_show():
+    """The renderer has no lighting: a carved groove shows only by parallax or at the silhouette. Wooden's 1-voxel
+    plank joints change almost no pixel, so SDS has nothing to carve them by; golden's rounded edges change many."""
+    evaluation, styles, v = _toy()
+    wood = evaluation.carving_visibility("wooden", v)
+    gold = evaluation.carving_visibility("golden", v)
+    brick = evaluation.carving_visibility("brick", v)
+    assert wood["carving"] < 0.03, wood
+    assert gold["carving"] > 0.15 and gold["silhouette"] > 0.05, gold
+    assert brick["carving"] > 5 * wood["carving"], (brick, wood)
+    for r in (wood, gold, brick):
+        assert 0.0 <= r["carving"] <= 1.0 and r["flat"] >= r["carving"] - 0.05, r  # colour shows more than carving
+    with pytest.raises(ValueError):
+        evaluation.carving_visibility("no-such-style", v)

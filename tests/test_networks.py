@@ -202,3 +202,23 @@ def test_solid_interior_is_two_erosions_by_one_voxel():
             ref = -torch.nn.functional.max_pool3d(-torch.nn.functional.pad(ref, (1,) * 6), 3, 1)
         assert torch.equal(m.solid_interior(v), 50.0 * ref)
         assert ref.sum() > 0 and not ref[..., 0].any()  # the border layer is eroded (outside = empty)
+
+
+def test_mix_coords_equals_the_one_by_one_conv_of_the_concatenated_features():
+    """UpsampleCNN.mix_coords (two GEMMs, separable features) == mix(cat([x, fourier_coords])), values and grads."""
+    from artdeco_lite.networks import UpsampleCNN, fourier_coords
+
+    torch.manual_seed(0)
+    net = UpsampleCNN(1, 3, 8, coord_features=6)
+    x = torch.randn(2, 16, 12, 10, 8, dtype=torch.float64, requires_grad=True)
+    net = net.double()
+    off = (3, 5, 7)
+    ff = fourier_coords(x.shape[2:], 6, off).double()
+    ref = net.mix(torch.cat([x, ff.expand(2, -1, -1, -1, -1)], 1))
+    out = net.mix_coords(x, off)
+    assert torch.allclose(out, ref, atol=1e-6)  # fourier_axis is float32: its rounding, nothing else
+    params = [x, net.mix.weight, net.mix.bias]
+    g_ref = torch.autograd.grad((ref * ref.detach().sin()).sum(), params)
+    g_out = torch.autograd.grad((out * out.detach().sin()).sum(), params)
+    for a, b in zip(g_ref, g_out):
+        assert torch.allclose(a, b, rtol=1e-5, atol=1e-5)

@@ -19,7 +19,7 @@ from ..metrics import (carved_fraction, speckle_energy, structure_scores, surfac
 
 __all__ = ["test_shapes", "render_views", "render_coarse", "judge_missing", "evaluate_detailizer", "style_score",
            "render_fid", "format_table", "summarize", "TABLE_LEGEND", "SUMMARY_COLUMNS", "detail_figures",
-           "truth_figures", "relative_detail", "DETAIL_KEYS", "TRUTH_SEEDS"]
+           "truth_figures", "relative_detail", "DETAIL_KEYS", "TRUTH_SEEDS", "carving_visibility"]
 
 TRUTH_SEEDS = (0, 1)  # texture phases of the toy world's truth the detail figures are relative to (mean figures)
 
@@ -125,6 +125,34 @@ def truth_figures(style: str, coarse, seeds=TRUTH_SEEDS, image_size: int = 64, n
         figs.append(detail_figures(density, v, *render_views(density, albedo, image_size, n_samples, with_opacity=True)))
     return {k: float(np.nanmean([f[k] for f in figs])) if np.isfinite([f[k] for f in figs]).any() else math.nan
             for k in figs[0]}
+
+
+def carving_visibility(style: str, coarse, seed: int = 0, size: int = 32, threshold: float = 0.1) -> dict:
+    """How much of the truth's carving an albedo-only render shows (the renderer has no lighting, as the paper's).
+
+    Renders the toy world's truth ``apply_style(style, coarse, seed)`` from the 4 canonical views (64 px, area-
+    downsampled to the prior's ``size``) beside two variants: the same albedo on the *uncarved* upsampled coarse
+    shape, and the carved shape in the truth's *mean colour*. Returns the fraction of silhouette pixels whose
+    colour differs by more than ``threshold`` (max over RGB) -- ``"carving"`` and ``"flat"`` -- and
+    ``"silhouette"``, the fraction of those pixels whose opacity the carving changes by more than 0.1. A style
+    whose carving changes few pixels gives SDS nothing to carve by: wooden's plank joints change ~0.5 %.
+    """
+    import torch.nn.functional as F
+
+    from ..voxels import upsample_nearest
+    from .styles import apply_style
+
+    density, albedo = apply_style(style, coarse, seed=seed)
+    uncarved = upsample_nearest(np.asarray(coarse, np.float32), 4) * float(density.max())
+    flat = np.broadcast_to(albedo[density > 0].mean(0), albedo.shape).copy()
+    (rt, ot), (ru, ou), (rf, _) = (render_views(d, a, 64, with_opacity=True)
+                                   for d, a in ((density, albedo), (uncarved, albedo), (density, flat)))
+    rt, ot, ru, ou, rf = (F.interpolate(x, size=(size, size), mode="area") for x in (rt, ot, ru, ou, rf))
+    inside = (ot > 0.5) | (ou > 0.5)  # (4, 1, size, size)
+    n = inside.float().sum().clamp_min(1)
+    changed = lambda a, b: float((((a - b).abs().amax(1, keepdim=True) > threshold) & inside).float().sum() / n)
+    return {"carving": changed(rt, ru), "flat": changed(rt, rf),
+            "silhouette": float((((ot - ou).abs() > 0.1) & inside).float().sum() / n)}
 
 
 def _ratio(a: float, b: float, floor: float = 1e-9) -> float:
