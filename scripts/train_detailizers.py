@@ -42,8 +42,9 @@ SHIPPED = {
 OPTIONAL: dict[str, str] = {}  # trained only with --all or --only NAME
 ALL = {**SHIPPED, **OPTIONAL}
 # The shipped recipe is the `toy` preset (artdeco_lite/configs/toy.json, `train --config toy`): the TrainConfig
-# fields the shipped set changes from the defaults and why (CFG 7.5, mask_dilate "none", lr 3e-4, lambda_reg x 10;
-# the quality check is in data/README.md, "Detailizers"); each checkpoint's config records them.
+# defaults, with the fields a shipped run must not inherit from a changed default pinned (k, width, steps, device,
+# threads); every departure from the official values is named in artdeco_lite/train_config.py. Each checkpoint's
+# metadata records its full config.
 PRESET = "toy"
 TRAIN_SET = load_config(PRESET)
 EVAL_SHAPES = 10  # test shapes per detailizer (the paper evaluates 10 per category), split over its categories
