@@ -86,8 +86,9 @@ class TrainConfig:
     ism_interval: float = 0.08  # ISM only: s = t - 0.08 T (LucidDreamer delta_t = 80 of 1000)
     ism_inversion_steps: int = 2  # ISM only: unconditional DDIM steps from the render to x_s (LucidDreamer: <= 5)
     weighting: str = "sds"  # w(t) of the eps form: "sds", "uniform", "fantasia3d", "sigma_over_alpha"
-    recon_std_rescale: float = 0.5  # x0 and ism forms: blend of the std-rescaled target (official 0.5, x0 form only);
-    # with ISM at CFG 7.5 and no rescale the bricks went black-red with white bands
+    recon_std_rescale: float = 1.0  # DEPARTURE: x0 and ism forms: blend of the std-rescaled target (official 0.5, x0
+    # form only). ISM amplifies CFG's direction (colour drift); the full rescale caps the target's contrast at the
+    # text-only target's: style 63 -> 75 (striped cake), 54 -> 78 (mossy table) vs 0.5. No rescale: black-red bricks
     t_fixed: tuple[float, float] | None = (0.02, 0.5)  # DEPARTURE: t ~ U(0.02, 0.5) every step instead of the official
     # ramps from 0.98 (large t re-draws the texture at a new random phase every step); None = the official ramps
     lambda_reg_scale: float = 30.0  # lambda_reg(step) = scale * the official schedule (1e4 -> 10 in stage 1,
