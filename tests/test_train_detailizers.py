@@ -1,6 +1,7 @@
 """scripts/train_detailizers.py: the shipped set is consistent, the table reads its records, shipped files are sane."""
 import importlib.util
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -69,3 +70,22 @@ def test_cli_train_set_overrides_are_parsed_and_checked(tmp_path, capsys):
         err = capsys.readouterr().err
         assert rc == 2 and err.startswith("error: --set wants FIELD=VALUE") and not out.exists()
     assert td.set_args(type("A", (), {"set": ["lr=0.002"]})())[-2:] == ["--set", "lr=0.002"]
+
+
+RUN_FIELDS = {"prompt", "category", "categories", "seed", "out_dir"}  # set per detailizer by the script
+
+
+@pytest.mark.parametrize("name", api.list_detailizers())
+def test_shipped_checkpoints_were_trained_with_the_defaults(name):
+    """Issue 11: `TrainConfig()` (+ the toy preset's pinned fields) is the recipe of every shipped detailizer."""
+    from artdeco_lite.train_config import TrainConfig, load_config
+
+    expected = {**asdict(TrainConfig()), **{k: v for k, v in load_config("toy").items() if not k.startswith("_")}}
+    got = api.detailizer_info(name)["config"]
+    diff = {k: (got.get(k), v) for k, v in expected.items()
+            if k not in RUN_FIELDS and k in got and _norm(got[k]) != _norm(v)}
+    assert not diff, f"{name} was trained with non-default fields (got, default): {diff}"
+
+
+def _norm(v):
+    return list(v) if isinstance(v, (tuple, list)) else v
