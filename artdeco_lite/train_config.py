@@ -88,7 +88,7 @@ class TrainConfig:
     weighting: str = "sds"  # w(t) of the eps form: "sds", "uniform", "fantasia3d", "sigma_over_alpha"
     recon_std_rescale: float = 1.0  # DEPARTURE: x0 and ism forms: blend of the std-rescaled target (official 0.5, x0
     # form only). ISM amplifies CFG's direction (colour drift); the full rescale caps the target's contrast at the
-    # text-only target's: style 63 -> 75 (striped cake), 54 -> 78 (mossy table) vs 0.5. No rescale: black-red bricks
+    # text-only target's: style 63 -> 75 (striped cake), 54 -> 79 (mossy table) vs 0.5. No rescale: black-red bricks
     t_fixed: tuple[float, float] | None = (0.02, 0.5)  # DEPARTURE: t ~ U(0.02, 0.5) every step instead of the official
     # ramps from 0.98 (large t re-draws the texture at a new random phase every step); None = the official ramps
     lambda_reg_scale: float = 30.0  # lambda_reg(step) = scale * the official schedule (1e4 -> 10 in stage 1,
