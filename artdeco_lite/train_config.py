@@ -65,7 +65,7 @@ class TrainConfig:
     mask_dilate: str = "fine"  # structure mask v_m: official stage 1 "fine" (one fine voxel), so Strict-IoU < 1 is
     # possible; paper text "coarse" (one coarse voxel: gave a hazy shell, 13% of the density outside the shape)
     # ---- the run
-    steps: int = 800  # both stages (official 50k); ~0.6 s/step on 1 thread -> ~8 min here
+    steps: int = 800  # both stages (official 50k); ~0.6 s/step on 1 thread with bf16 (AMX) -> ~8 min, ~1.4 s/step fp32 (AVX2) -> ~20 min
     stage1_fraction: float = 0.2  # stage-1 share of the steps (official 15k of 50k = 0.3)
     one_stage: bool = False  # ablation (Fig. "ablation_initialization"): whole set from step 0, same schedules
     render_size: int = 64  # H = W of the renders (official 64 -> 128 -> 256); encode_images resizes to the prior's
