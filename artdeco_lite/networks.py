@@ -87,8 +87,8 @@ class UpsampleCNN(nn.Module):
         """``self.mix(cat([x, fourier_coords(...)], 1))`` without the concatenation: (B, 2w, X, Y, Z) -> (B, 2w, X,
         Y, Z). Same math: a GEMM over x's channels plus the features' part, which is separable (each feature
         depends on one axis), so it is three small (2w, size) products broadcast over the grid. On the CPU a 1^3
-        Conv3d takes the slow im2col path and the cat copies 36 expanded feature channels: this is ~3x less work
-        for the step's backward (benchmarks/train_step.py)."""
+        Conv3d takes the slow im2col path and the cat copies 36 expanded feature channels: both CNNs' forward +
+        backward at the toy config went from 2.28 to 1.80 s with this change alone (fp32, an AVX2 CPU, loaded)."""
         w = self.mix.weight[:, :, 0, 0, 0]  # (2w, C + 6n)
         c, m = x.shape[1], 2 * self.coord_features
         y = torch.einsum("oc,bcxyz->boxyz", w[:, :c].to(x.dtype), x)
