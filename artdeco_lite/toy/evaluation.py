@@ -140,10 +140,10 @@ def carving_visibility(style: str, coarse, seed: int = 0, size: int = 32, thresh
     import torch.nn.functional as F
 
     from ..voxels import upsample_nearest
-    from .styles import apply_style
+    from .styles import DENSITY, apply_style
 
-    density, albedo = apply_style(style, coarse, seed=seed)
-    uncarved = upsample_nearest(np.asarray(coarse, np.float32), 4) * float(density.max())
+    density, albedo = apply_style(style, coarse, seed=seed)  # K = 4k (apply_style's default factor)
+    uncarved = upsample_nearest(np.asarray(coarse, np.float32), 4) * DENSITY
     flat = np.broadcast_to(albedo[density > 0].mean(0), albedo.shape).copy()
     (rt, ot), (ru, ou), (rf, _) = (render_views(d, a, 64, with_opacity=True)
                                    for d, a in ((density, albedo), (uncarved, albedo), (density, flat)))
