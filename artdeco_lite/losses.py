@@ -291,13 +291,22 @@ def sds_loss(form: str, guidance: Guidance, rgb, cond, c2w, *, t_range, guidance
     raise ValueError(f"SDS form must be one of {SDS_FORMS}; got {form!r}")
 
 
-def mask_loss(opacity: torch.Tensor, coarse_opacity: torch.Tensor) -> torch.Tensor:
+def mask_loss(opacity: torch.Tensor, coarse_opacity: torch.Tensor, outside_weight: float = 1.0) -> torch.Tensor:
     """Eq. (2): ``L_reg = mean((m - m_hat)^2)`` between the rendered opacity of the detailed shape and that of the
-    coarse voxels from the same cameras. Both (N, 1, H, W) (any equal shapes)."""
+    coarse voxels from the same cameras. Both (N, 1, H, W) (any equal shapes).
+
+    ``outside_weight`` (DEPARTURE, issue 11; 1 = the paper): the weight of the pixels where ``m > m_hat``, i.e.
+    material seen outside the coarse silhouette (growth); pixels where ``m < m_hat`` (carving) keep weight 1.
+    """
     if opacity.shape != coarse_opacity.shape:
         raise ValueError(f"opacity {tuple(opacity.shape)} and coarse_opacity {tuple(coarse_opacity.shape)} "
                          "must have the same shape (render both from the same cameras at the same size)")
-    return ((opacity.float() - coarse_opacity.float().detach()) ** 2).mean()
+    if not outside_weight >= 0:
+        raise ValueError(f"outside_weight must be >= 0; got {outside_weight!r}")
+    err = opacity.float() - coarse_opacity.float().detach()
+    if outside_weight == 1.0:
+        return (err ** 2).mean()
+    return (torch.where(err > 0, float(outside_weight), 1.0) * err ** 2).mean()
 
 
 def total_loss(l_sds: torch.Tensor, l_reg: torch.Tensor, lambda_reg: float) -> torch.Tensor:

@@ -81,7 +81,7 @@ def render_losses(density, albedo, occupancy, target, guidance: Guidance, cond, 
                    guidance_scale=cfg.guidance_scale, generator=gen, weighting=cfg.weighting,
                    recon_std_rescale=cfg.recon_std_rescale, ism_interval=cfg.ism_interval,
                    ism_inversion_steps=cfg.ism_inversion_steps)
-    reg = mask_loss(out.opacity, m_hat)
+    reg = mask_loss(out.opacity, m_hat, cfg.mask_outside_weight)
     loss = total_loss(sds.loss, reg, lam)
     info = {"step": step, "stage": sched.stage(step), "loss": float(loss.detach()), "sds": float(sds.loss.detach()),
             "reg": float(reg.detach()), "lambda_reg": lam, "t_min": t_min, "t_max": t_max, "t": sds.t.tolist(),

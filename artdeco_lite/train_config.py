@@ -94,6 +94,12 @@ class TrainConfig:
     lambda_reg_scale: float = 30.0  # lambda_reg(step) = scale * the official schedule (1e4 -> 10 in stage 1,
     # 1e3 -> 10 in stage 2); the Table 2 ablation varies it (0 = no mask loss). DEPARTURE: 30; at 1 SDS erased
     # thin parts (the golden animal's legs, cake tiers) with the toy prior
+    mask_outside_weight: float = 4.0  # DEPARTURE: Eq. (2)'s squared error weighted x4 where the opacity exceeds
+    # m_hat (material outside the coarse silhouette); carving (opacity below m_hat) keeps weight 1 (1 = the paper).
+    # SDS grew the striped detailizers into the mask's shell (12-58 % of the coarse voxels' volume, Strict-IoU 0.34
+    # and 0.60), and a larger lambda_reg, which also penalises the truth's carving (the truth's carved shape costs
+    # 50-70 % of a one-voxel shell's mask loss), stopped the carving before it stopped the growth; x4 on growth alone:
+    # Strict-IoU 0.93 and 0.90 (data/README.md, "Detailizers")
     mask_target: str = "coarse"  # m_hat from the coarse voxels (paper) or the dilated structure mask (official)
     random_background_p: float = 0.5  # probability of one random background colour per step, else white
     seed: int = 0  # seeds the run's generator (cameras, shapes, jitter, t, noise) and the network init
@@ -146,6 +152,8 @@ class TrainConfig:
         if not self.density_scale > 0 or not self.pos_grid_lr > 0 or not self.albedo_lr_mult > 0:
             raise ValueError(f"density_scale, pos_grid_lr and albedo_lr_mult must be > 0; got {self.density_scale}, "
                              f"{self.pos_grid_lr}, {self.albedo_lr_mult}")
+        if not self.mask_outside_weight >= 0:
+            bad("mask_outside_weight", "must be >= 0 (1 = the paper's symmetric Eq. (2))")
         if self.shell_bias < 0:
             bad("shell_bias", "must be >= 0 (0 = off)")
         if self.t_fixed is not None:

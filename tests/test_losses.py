@@ -164,6 +164,27 @@ def test_mask_loss_and_total():
         total_loss(torch.tensor(1.0), torch.tensor(1.0), -1.0)
 
 
+def test_mask_loss_outside_weight_scales_only_growth():
+    """Material outside the coarse silhouette (m > m_hat) is weighted; carving (m < m_hat) is not."""
+    m_hat = torch.zeros(1, 1, 4, 4)
+    m_hat[..., :2] = 1.0  # left half covered by the coarse shape
+    grown = m_hat.clone()
+    grown[..., 2] = 0.5  # half-opaque material in one column outside it: error 0.25 on 4 of 16 pixels
+    carved = m_hat.clone()
+    carved[..., 0] = 0.5  # the same amount removed inside it
+    for w in (0.0, 1.0, 4.0):
+        assert float(mask_loss(grown, m_hat, w)) == pytest.approx(w * 4 * 0.25 / 16)
+        assert float(mask_loss(carved, m_hat, w)) == pytest.approx(4 * 0.25 / 16)
+    op = torch.rand(4, 1, 4, 4, generator=torch.Generator().manual_seed(1))  # weight 1 = the paper's Eq. (2)
+    assert float(mask_loss(op, m_hat.expand_as(op), 1.0)) == pytest.approx(float(((op - m_hat) ** 2).mean()))
+    g = torch.zeros(1, 1, 4, 4, requires_grad=True)  # gradient of the growth term is w * 2 * err / n
+    mask_loss(g + grown, m_hat, 4.0).backward()
+    assert float(g.grad[0, 0, 0, 2]) == pytest.approx(4.0 * 2 * 0.5 / 16)
+    assert float(g.grad[0, 0, 0, 0]) == 0.0
+    with pytest.raises(ValueError, match="outside_weight"):
+        mask_loss(grown, m_hat, -1.0)
+
+
 def test_bad_inputs_raise_clear_errors():
     guid = make_guidance()
     cond = guid.encode_prompt([PROMPT])

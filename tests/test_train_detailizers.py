@@ -82,8 +82,9 @@ def test_shipped_checkpoints_were_trained_with_the_defaults(name):
 
     expected = {**asdict(TrainConfig()), **{k: v for k, v in load_config("toy").items() if not k.startswith("_")}}
     got = api.detailizer_info(name)["config"]
-    diff = {k: (got.get(k), v) for k, v in expected.items()
-            if k not in RUN_FIELDS and k in got and _norm(got[k]) != _norm(v)}
+    missing = object()  # a field added after the run: not trained with today's default (its recipe had no such knob)
+    diff = {k: (got.get(k, "<not recorded>"), v) for k, v in expected.items()
+            if k not in RUN_FIELDS and _norm(got.get(k, missing)) != _norm(v)}
     assert not diff, f"{name} was trained with non-default fields (got, default): {diff}"
 
 
