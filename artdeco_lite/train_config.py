@@ -60,7 +60,7 @@ class TrainConfig:
     solid_interior: int = 2  # DEPARTURE: fine voxels deeper than 2 inside the upsampled coarse shape are full (50):
     # renders never see them, so nothing pins them and they decayed into hollow shapes (0 = off = paper)
     shell_bias: float = 6.0  # DEPARTURE: logit bias -6 in the dilation shell of v_m (outside the coarse voxels): the
-    # one-fine-voxel shell is sub-pixel at 64 px, so the mask loss cannot see it and thin parts got fattened
+    # shell starts empty instead of at density 47; without it thin parts got fattened
     # (Strict-IoU 0.39 -> 0.65 on unseen chairs); SDS may still grow material there (0 = off = paper)
     mask_dilate: str = "fine"  # structure mask v_m: official stage 1 "fine" (one fine voxel), so Strict-IoU < 1 is
     # possible; paper text "coarse" (one coarse voxel: gave a hazy shell, 13% of the density outside the shape)
@@ -98,7 +98,7 @@ class TrainConfig:
     # m_hat (material outside the coarse silhouette); carving (opacity below m_hat) keeps weight 1 (1 = the paper).
     # SDS grew the striped detailizers into the mask's shell (12-58 % of the coarse voxels' volume, Strict-IoU 0.34
     # and 0.60), and a larger lambda_reg, which also penalises the truth's carving (the truth's carved shape costs
-    # 50-70 % of a one-voxel shell's mask loss), stopped the carving before it stopped the growth; x4 on growth alone:
+    # 60-95 % of a one-voxel shell's mask loss), stopped the carving before it stopped the growth; x4 on growth alone:
     # Strict-IoU 0.93 and 0.90 (data/README.md, "Detailizers")
     mask_target: str = "coarse"  # m_hat from the coarse voxels (paper) or the dilated structure mask (official)
     random_background_p: float = 0.5  # probability of one random background colour per step, else white

@@ -39,7 +39,7 @@ def prior(size=16, cls=GainGaussian):
 # The paper's plain heads, SDS form and schedules (the toy defaults' departures off), for tests about the method itself.
 PAPER_HEADS = dict(pos_grid=0, coord_features=0, density_activation="softplus", density_scale=1.0, density_bias=0.0,
                    sds_form="x0",
-                   solid_interior=0, shell_bias=0.0, t_fixed=None, lambda_reg_scale=1.0)
+                   solid_interior=0, shell_bias=0.0, t_fixed=None, lambda_reg_scale=1.0, mask_outside_weight=1.0)
 
 
 def tiny(**kw):
@@ -160,6 +160,7 @@ def test_per_shape_baseline():
     (dict(random_background_p=-0.1), "random_background_p"), (dict(k=3), "k"), (dict(categories=()), "categories"),
     (dict(num_threads=0), "num_threads"), (dict(bf16="yes"), "bf16"),
     (dict(ism_interval=0.0), "ism_interval"), (dict(ism_inversion_steps=0), "ism_interval"),
+    (dict(mask_outside_weight=-1.0), "mask_outside_weight"), (dict(shell_bias=-1.0), "shell_bias"),
     # wrong kinds (a --set or config-file value): a ValueError naming the field, never a TypeError
     (dict(lr="abc"), "lr must be a finite number"), (dict(k=[16]), "k must be an integer"),
     (dict(betas=5), "betas"), (dict(categories="chair"), "categories"), (dict(prompt=3), "prompt"),
