@@ -96,10 +96,10 @@ class TrainConfig:
     # thin parts (the golden animal's legs, cake tiers) with the toy prior
     mask_outside_weight: float = 4.0  # DEPARTURE: Eq. (2)'s squared error weighted x4 where the opacity exceeds
     # m_hat (material outside the coarse silhouette); carving (opacity below m_hat) keeps weight 1 (1 = the paper).
-    # SDS grew the striped detailizers into the mask's shell (12-58 % of the coarse voxels' volume, Strict-IoU 0.34
-    # and 0.60), and a larger lambda_reg, which also penalises the truth's carving (the truth's carved shape costs
-    # 60-95 % of a one-voxel shell's mask loss), stopped the carving before it stopped the growth; x4 on growth alone:
-    # Strict-IoU 0.93 and 0.90 (data/README.md, "Detailizers")
+    # SDS grew the striped detailizers into the mask's shell (3-58 % of the upsampled coarse voxels' volume,
+    # Strict-IoU 0.34 and 0.60). A larger lambda_reg also penalises the truth's carving (on average 60-95 % of a
+    # filled shell's mask loss) and stopped the carving before the growth; x4 on growth alone: Strict-IoU 0.93 and
+    # 0.90 (data/README.md, "Detailizers")
     mask_target: str = "coarse"  # m_hat from the coarse voxels (paper) or the dilated structure mask (official)
     random_background_p: float = 0.5  # probability of one random background colour per step, else white
     seed: int = 0  # seeds the run's generator (cameras, shapes, jitter, t, noise) and the network init
