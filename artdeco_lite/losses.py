@@ -304,8 +304,6 @@ def mask_loss(opacity: torch.Tensor, coarse_opacity: torch.Tensor, outside_weigh
     if not outside_weight >= 0:
         raise ValueError(f"outside_weight must be >= 0; got {outside_weight!r}")
     err = opacity.float() - coarse_opacity.float().detach()
-    if outside_weight == 1.0:
-        return (err ** 2).mean()
     return (torch.where(err > 0, float(outside_weight), 1.0) * err ** 2).mean()
 
 

@@ -44,7 +44,7 @@ from .voxels import downsample_max, upsample_nearest, validate_voxels
 
 __all__ = ["OCCUPANCY_THRESHOLD", "StructureScores", "binarize", "voxelize_density", "strict_iou", "loose_iou",
            "structure_scores", "TEXTURE_SIZE", "TEXTURE_SIGMA", "BAND_SIGMAS", "texture_energy", "band_energies",
-           "band_periods", "texture_period", "carved_fraction", "surface_detail", "gaussian_blur", "view_consistency"]
+           "band_periods", "texture_period", "carved_fraction", "grown_fraction", "surface_detail", "gaussian_blur", "view_consistency"]
 
 OCCUPANCY_THRESHOLD = 30.0  # supplementary, Strict-IoU: "voxelize the density field using a threshold value of 30"
 TEXTURE_SIZE = 32  # image side the texture figures are measured at (the toy prior's resolution)
@@ -261,6 +261,16 @@ def carved_fraction(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> 
     """
     occ, up = _occupancy_and_coarse(density, coarse, threshold)
     return 1.0 - np.count_nonzero(occ & up) / np.count_nonzero(up)
+
+
+def grown_fraction(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> float:
+    """Material outside the nearest-upsampled coarse shape, relative to it: ``|(density > threshold) & ~up(v)| /
+    |up(v)|`` (>= 0; 0 for the toy world's truth, which only carves). The growth Strict-IoU counts, in fine voxels.
+
+    density : (K, K, K) float; coarse : (k, k, k) bool, not empty, K a multiple of k.
+    """
+    occ, up = _occupancy_and_coarse(density, coarse, threshold)
+    return np.count_nonzero(occ & ~up) / np.count_nonzero(up)
 
 
 def _faces_per_voxel(occ: np.ndarray) -> float:

@@ -21,18 +21,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from artdeco_lite.cameras import sample_camera_groups  # noqa: E402
 from artdeco_lite.losses import mask_loss  # noqa: E402
-from artdeco_lite.metrics import OCCUPANCY_THRESHOLD, structure_scores  # noqa: E402
+from artdeco_lite.metrics import OCCUPANCY_THRESHOLD, carved_fraction, grown_fraction, structure_scores  # noqa: E402
 from artdeco_lite.networks import Detailizer  # noqa: E402
 from artdeco_lite.render import render_coarse_opacity  # noqa: E402
 from artdeco_lite.toy.evaluation import test_shapes  # noqa: E402
 from artdeco_lite.toy.styles import apply_style  # noqa: E402
-from artdeco_lite.voxels import dilate_t  # noqa: E402
+from artdeco_lite.voxels import dilate_t, upsample_nearest_t  # noqa: E402
 
 SHIPPED = {"data/checkpoints/furniture_striped.pt": ("chair", "table"), "data/checkpoints/cake_striped.pt": ("cake",)}
 
@@ -44,10 +43,8 @@ def growth_rows(path: str, categories, n: int) -> list[str]:
     for cat in categories:
         for label, v in test_shapes(cat, n):
             density, _ = det.detailize(v)
-            up = np.kron(v, np.ones((4, 4, 4))).astype(bool)
-            occ = density > OCCUPANCY_THRESHOLD
-            rows.append(f"| {Path(path).stem} | {label} | {100 * (occ & ~up).sum() / up.sum():.1f} | "
-                        f"{100 * (up & ~occ).sum() / up.sum():.1f} | {structure_scores(density, v).strict_iou:.3f} |")
+            rows.append(f"| {Path(path).stem} | {label} | {100 * grown_fraction(density, v):.1f} | "
+                        f"{100 * carved_fraction(density, v):.1f} | {structure_scores(density, v).strict_iou:.3f} |")
     return rows
 
 
@@ -58,7 +55,7 @@ def mask_loss_rows(categories, style: str, n: int, groups: int) -> list[str]:
     for cat in categories:
         losses = {"upsample(v)": [], "+ one-voxel shell": [], "truth (carved)": []}
         for _, v in test_shapes(cat, n, split="train"):
-            up = F.interpolate(torch.tensor(v, dtype=torch.float32)[None, None], scale_factor=4, mode="nearest")
+            up = upsample_nearest_t(torch.tensor(v, dtype=torch.float32)[None, None], 4)
             truth = (torch.tensor(apply_style(style, v)[0])[None, None] > OCCUPANCY_THRESHOLD).float()  # density 50
             for _ in range(groups):
                 cams = sample_camera_groups(gen, 1, n_views=4)

@@ -102,7 +102,7 @@ def test_style_score_wrapper_delegates_to_judge():
 
 
 # ------------------------------------------------------------------ detail figures (issue 11): synthetic cases
-from artdeco_lite.metrics import (band_energies, band_periods, carved_fraction, surface_detail,  # noqa: E402
+from artdeco_lite.metrics import (band_energies, band_periods, carved_fraction, grown_fraction, surface_detail,  # noqa: E402
                                   texture_energy, texture_period)
 
 
@@ -170,6 +170,19 @@ def test_carved_fraction_and_surface_detail_hand_counted():
     with pytest.raises(ValueError, match="multiple"):
         surface_detail(np.zeros((10, 10, 10)), v)
 
+
+
+def test_grown_fraction_counts_only_material_outside_up_v():
+    v = np.zeros((4, 4, 4), bool)
+    v[1:3, 1:3, 1:3] = True  # 8^3 = 512 fine voxels
+    full = v.repeat(4, 0).repeat(4, 1).repeat(4, 2) * 50.0
+    assert grown_fraction(full, v) == 0.0
+    grown = full.copy()
+    grown[3, 4:12, 4:12] = 50.0  # one fine-voxel layer on one face, outside up(v): 64 voxels
+    grown[4, 4, 4] = 0.0  # carving inside is not growth
+    assert grown_fraction(grown, v) == pytest.approx(64 / 512)
+    with pytest.raises(ValueError, match="empty"):
+        grown_fraction(full, np.zeros_like(v))
 
 # ------------------------------------------------------------------ detail relative to the toy world's truth
 def _toy():
