@@ -5,8 +5,9 @@
     .venv/bin/python benchmarks/detailizer_speed.py --threads 2 --configs 32:64 --no-accuracy
     .venv/bin/python benchmarks/detailizer_speed.py --threads 2 --configs 32:64 --quick   # goal row + roofline
 
-Roofline (w=64, k=32 rows): the measured bf16 peak per core of this machine (a 2048^3 GEMM and a 256 -> 256
-3^3 conv, oneDNN, GMAC per CPU second on one thread), the MACs each layer really needs -- naive = dense everywhere, fast = coarse convs on the crop + the
+Roofline (w=64, k=32 rows): the measured peak per core of this machine in the fast path's dtype (bf16, or fp32 on
+a CPU without native bf16; a 2048^3 GEMM and a 256 -> 256 3^3 conv, oneDNN, GMAC per CPU second on one thread),
+the MACs each layer really needs -- naive = dense everywhere, fast = coarse convs on the crop + the
 sparse fine layers' rows (mask occupancy counted) -- and the fast path's time per layer (``lap`` hook of
 ``sparse_forward``, CPU time), hence the fraction of peak achieved and the time the MACs alone take at peak.
 
@@ -118,16 +119,20 @@ def accuracy_worker(width: int, k: int, threads: int) -> list[dict]:
 
 
 def peak_worker(threads: int) -> dict:
-    """Measured bf16 throughput per core (GMAC per CPU second, best of 3, one thread: robust to other jobs): a
-    2048^3 GEMM and a 3^3 conv 256 -> 256 at 16^3 (channels_last_3d), the two kernels the fast path runs (oneDNN:
-    AMX / AVX512-BF16 where present)."""
+    """Measured throughput per core (GMAC per CPU second, best of 3, one thread: robust to other jobs) in the dtype
+    the fast path runs on this CPU (bf16 where it has native bf16, else fp32: ``fastpath.choose_path``): a 2048^3
+    GEMM and a 3^3 conv 256 -> 256 at 16^3 (channels_last_3d), the two kernels the fast path runs (oneDNN: AMX /
+    AVX512-BF16 where present). On an fp32-only CPU a bf16 peak would be an emulated one, not the fast path's."""
     import torch
     import torch.nn.functional as F
 
+    from artdeco_lite.fast import fastpath
+
     torch.set_num_threads(threads)
-    a, b = torch.randn(2048, 2048).bfloat16(), torch.randn(2048, 2048).bfloat16()
-    x = torch.randn(1, 256, 16, 16, 16).bfloat16().contiguous(memory_format=torch.channels_last_3d)
-    w = torch.randn(256, 256, 3, 3, 3).bfloat16().contiguous(memory_format=torch.channels_last_3d)
+    dtype = torch.bfloat16 if fastpath.choose_path(None) == fastpath.BF16_PATH else torch.float32
+    a, b = torch.randn(2048, 2048).to(dtype), torch.randn(2048, 2048).to(dtype)
+    x = torch.randn(1, 256, 16, 16, 16).to(dtype).contiguous(memory_format=torch.channels_last_3d)
+    w = torch.randn(256, 256, 3, 3, 3).to(dtype).contiguous(memory_format=torch.channels_last_3d)
 
     def best(fn, macs):
         fn()
@@ -139,7 +144,7 @@ def peak_worker(threads: int) -> dict:
         return macs / min(ts) / 1e9
 
     with torch.inference_mode():
-        return dict(threads=threads, gemm=best(lambda: a @ b, 2048 ** 3),
+        return dict(threads=threads, dtype=str(dtype).replace("torch.", ""), gemm=best(lambda: a @ b, 2048 ** 3),
                     conv=best(lambda: F.conv3d(x, w, padding=1), 16 ** 3 * 27 * 256 * 256))
 
 
@@ -188,7 +193,7 @@ def print_roofline(roof: dict, peak: dict, fast_row: dict) -> None:
     top = max(peak["gemm"], peak["conv"])  # the measured per-core peak
     names = [f"conv{i + 1} (coarse)" for i in range(5)] + ["convT5 (x2)", "conv6", "convT7 (x2)", "conv8 (last)"]
     print(f"\nroofline, w={fast_row['width']} k={fast_row['k']}, both CNNs, CPU time ({roof['threads']} thread(s)); "
-          f"measured bf16 peak per core: GEMM 2048^3 {peak['gemm']:.0f}, conv3d 256->256 {peak['conv']:.0f} GMAC/s; "
+          f"measured {peak.get('dtype', 'bfloat16')} peak per core: GEMM 2048^3 {peak['gemm']:.0f}, conv3d 256->256 {peak['conv']:.0f} GMAC/s; "
           f"crop {'x'.join(map(str, roof['crop']))} coarse voxels, mask fills {100 * roof['fill']:.0f} % of it; "
           f"sparse rows L5/L6/L7/out {'/'.join(f'{r:,}' for r in roof['rows'])}")
     print(f"{'layer':>14} {'naive GMAC':>10} {'fast GMAC':>9} {'fast CPU ms':>11} {'GMAC/s':>7} {'% of peak':>9} "
