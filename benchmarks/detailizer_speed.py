@@ -119,33 +119,15 @@ def accuracy_worker(width: int, k: int, threads: int) -> list[dict]:
 
 
 def peak_worker(threads: int) -> dict:
-    """Measured throughput per core (GMAC per CPU second, best of 3, one thread: robust to other jobs) in the dtype
-    the fast path runs on this CPU (bf16 where it has native bf16, else fp32: ``fastpath.choose_path``): a 2048^3
-    GEMM and a 3^3 conv 256 -> 256 at 16^3 (channels_last_3d), the two kernels the fast path runs (oneDNN: AMX /
-    AVX512-BF16 where present). On an fp32-only CPU a bf16 peak would be an emulated one, not the fast path's."""
+    """``fastpath.measured_peak`` on ``threads`` threads: GMAC per CPU second of a 2048^3 GEMM and a 256 -> 256 3^3
+    conv in the dtype the fast path runs on this CPU (bf16 with native bf16, else fp32: a bf16 peak on an fp32-only
+    CPU would be an emulated one, not the fast path's)."""
     import torch
-    import torch.nn.functional as F
 
     from artdeco_lite.fast import fastpath
 
     torch.set_num_threads(threads)
-    dtype = torch.bfloat16 if fastpath.choose_path(None) == fastpath.BF16_PATH else torch.float32
-    a, b = torch.randn(2048, 2048).to(dtype), torch.randn(2048, 2048).to(dtype)
-    x = torch.randn(1, 256, 16, 16, 16).to(dtype).contiguous(memory_format=torch.channels_last_3d)
-    w = torch.randn(256, 256, 3, 3, 3).to(dtype).contiguous(memory_format=torch.channels_last_3d)
-
-    def best(fn, macs):
-        fn()
-        ts = []
-        for _ in range(3):
-            t0 = time.process_time()
-            fn()
-            ts.append(time.process_time() - t0)
-        return macs / min(ts) / 1e9
-
-    with torch.inference_mode():
-        return dict(threads=threads, dtype=str(dtype).replace("torch.", ""), gemm=best(lambda: a @ b, 2048 ** 3),
-                    conv=best(lambda: F.conv3d(x, w, padding=1), 16 ** 3 * 27 * 256 * 256))
+    return dict(threads=threads, **fastpath.measured_peak())
 
 
 def roofline_worker(k: int, width: int, threads: int, category: str, repeats: int) -> dict:

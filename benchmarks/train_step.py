@@ -52,6 +52,7 @@ import numpy as np
 import torch
 
 from artdeco_lite.fast import fastpath
+from artdeco_lite.fast.sparse_cnn import layer_macs
 from artdeco_lite.networks import Detailizer, DetailizerConfig
 from artdeco_lite.schedules import CurriculumSchedules
 from artdeco_lite.toy.shapes import simple_shape
@@ -191,6 +192,27 @@ def measure_memory(threads: int) -> dict:
     return out
 
 
+def print_cnn_roofline(run, cfg: TrainConfig, med: dict) -> None:
+    """How far the CNNs, the largest phase, are from this CPU's measured peak, and what that caps the ratio at.
+
+    Both CNNs' dense forward MACs at the step's grid (``sparse_cnn.layer_macs`` + the coordinate mix), x3 for a training step (forward,
+    gradient of the input, gradient of the weights), against ``fastpath.measured_peak`` (the fast path's dtype)."""
+    peak = fastpath.measured_peak()
+    nets = (run.model.G_d, run.model.G_a)
+    fwd = sum(sum(layer_macs(net, (cfg.k,) * 3)) for net in nets)  # the nine convs of each
+    fwd += sum((cfg.factor * cfg.k) ** 3 * n.mix.in_channels * n.mix.out_channels for n in nets if n.mix is not None)
+    fwd /= 1e9  # + the coordinate mix (a 1^3 conv at K^3)
+    t_cnn = med["fast"]["cnn_fwd"] + med["fast"]["cnn_bwd"]
+    at_peak = 3 * fwd / peak["peak"]
+    floor = med["fast"]["cpu"] - t_cnn + at_peak
+    print(f"CNN roofline: both CNNs {fwd:.2f} GMAC forward, ~{3 * fwd:.1f} GMAC per training step (x3: forward and "
+          f"both gradients); measured {peak['dtype']} peak {peak['peak']:.0f} GMAC/s per core (GEMM {peak['gemm']:.0f}, "
+          f"conv {peak['conv']:.0f}); the fast path's CNN phases take {t_cnn:.3f} s = "
+          f"{3 * fwd / max(t_cnn, 1e-9):.0f} GMAC/s ({100 * 3 * fwd / max(t_cnn, 1e-9) / peak['peak']:.0f} % of peak). "
+          f"With the CNNs at peak and the rest as measured the fast step would take {floor:.3f} s: at most "
+          f"{med['naive']['cpu'] / floor:.1f}x naive without fewer MACs (sparse fine layers) or lower precision")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1: CPU time is the headline)")
@@ -245,6 +267,7 @@ def main(argv=None) -> int:
     print("fast step by phase: " + ", ".join(f"{ph} {100 * med['fast'][ph] / total:.0f}%" for ph in PHASES)
           + f"; the prior forward alone (same in both paths) caps the ratio at "
           f"{med['naive']['cpu'] / max(med['fast']['prior_fwd'], 1e-9):.0f}x")
+    print_cnn_roofline(runs["fast"], cfg, med)
     headline = ratio_cpu if args.threads == 1 else ratio_wall
     print(f"target fast >= {TARGET:.0f}x naive ({'CPU' if args.threads == 1 else 'wall'} time): "
           f"{'MET' if headline >= TARGET else 'NOT MET'} ({headline:.1f}x)")

@@ -213,3 +213,11 @@ def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(mode, cel
         if fastpath.bf16_is_fast():
             d3, a3 = m.detailize(v, fast=True, crop=True, sparse=True)
             assert np.abs(d3[mask] - d0[mask]).max() <= 0.02 * 50 and np.abs(a3[mask] - a0[mask]).max() <= 0.02
+
+
+def test_measured_peak_is_in_the_fast_paths_dtype():
+    """The rooflines' peak (benchmarks/) is measured in the dtype the fast path runs on this CPU, not always bf16."""
+    peak = fastpath.measured_peak(repeats=1)
+    want = "bfloat16" if fastpath.choose_path(None) == fastpath.BF16_PATH else "float32"
+    assert peak["dtype"] == want
+    assert peak["gemm"] > 0 and peak["conv"] > 0 and peak["peak"] == max(peak["gemm"], peak["conv"])

@@ -30,6 +30,7 @@ import contextlib
 import functools
 import os
 import threading
+import time
 from typing import NamedTuple
 
 import torch
@@ -38,7 +39,7 @@ import torch.nn.functional as F
 from .sparse_cnn import SparsePlan, sparse_forward, sparse_plan
 from ..voxels import dilate_t, downsample_max_t
 
-__all__ = ["BF16_PATH", "FP32_PATH", "bf16_disabled", "bf16_is_fast", "choose_path", "describe", "crop_box",
+__all__ = ["BF16_PATH", "FP32_PATH", "bf16_disabled", "bf16_is_fast", "choose_path", "describe", "measured_peak", "crop_box",
            "SparsePlan", "sparse_plan", "sparse_forward", "SPARSE_MIN_WIDTH", "SPARSE_MAX_FILL", "FastOutput",
            "run_detailizer"]
 
@@ -106,6 +107,31 @@ def describe() -> str:
     return (f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU capability {cap}, "
             f"bf16 flags {flags}, bf16 fast: {'yes' if bf16_is_fast() else 'no'}, {ENV_DISABLE}={env} "
             f"-> auto path: {choose_path(None)}")
+
+
+def measured_peak(repeats: int = 3) -> dict:
+    """This CPU's measured throughput on the current torch thread count, in the dtype the fast path runs here
+    (bf16 where :func:`choose_path` picks it, else fp32): GMAC per CPU second (best of ``repeats``; with one thread
+    robust to other jobs) of a 2048^3 GEMM and a 3^3 conv 256 -> 256 at 16^3 (channels_last_3d) -- the kernels
+    the fast path runs. For rooflines (benchmarks/): ``{"dtype", "gemm", "conv", "peak"}``, peak = the larger."""
+    dtype = torch.bfloat16 if choose_path(None) == BF16_PATH else torch.float32
+    a, b = torch.randn(2048, 2048).to(dtype), torch.randn(2048, 2048).to(dtype)
+    x = torch.randn(1, 256, 16, 16, 16).to(dtype).contiguous(memory_format=torch.channels_last_3d)
+    w = torch.randn(256, 256, 3, 3, 3).to(dtype).contiguous(memory_format=torch.channels_last_3d)
+
+    def best(fn, macs):
+        fn()  # warm-up: oneDNN primitive creation
+        ts = []
+        for _ in range(repeats):
+            t0 = time.process_time()
+            fn()
+            ts.append(time.process_time() - t0)
+        return macs / max(min(ts), 1e-9) / 1e9
+
+    with torch.inference_mode():
+        gemm = best(lambda: a @ b, 2048 ** 3)
+        conv = best(lambda: F.conv3d(x, w, padding=1), 16 ** 3 * 27 * 256 * 256)
+    return dict(dtype=str(dtype).replace("torch.", ""), gemm=gemm, conv=conv, peak=max(gemm, conv))
 
 
 def crop_box(mask: torch.Tensor, factor: int, margin: int) -> tuple[tuple[int, int], ...] | None:
