@@ -91,6 +91,15 @@ class UpsampleCNN(nn.Module):
         backward at the toy config went from 2.28 to 1.80 s with this change alone (fp32, an AVX2 CPU, loaded)."""
         w = self.mix.weight[:, :, 0, 0, 0]  # (2w, C + 6n)
         c, m = x.shape[1], 2 * self.coord_features
+        xl = x.permute(0, 2, 3, 4, 1)  # (B, X, Y, Z, C)
+        if xl.is_contiguous():  # channels_last_3d (the CPU trainer): one GEMM on a view, output channels_last too;
+            # the einsum below would copy x to the default layout and back (~10 % of both CNNs' step, AVX2 CPU)
+            feat = self.mix.bias.to(x.dtype)  # (2w,), broadcast to (X, Y, Z, 2w) by the three axis parts
+            for axis, (size, off) in enumerate(zip(x.shape[2:], offset)):
+                f = fourier_axis(size, self.coord_features, off, x.device).to(w.dtype)  # (2n, size)
+                part = (w[:, c + axis * m:c + (axis + 1) * m] @ f).T.to(x.dtype)  # (size, 2w)
+                feat = feat + part.reshape([size if a == axis else 1 for a in range(3)] + [-1])
+            return (torch.matmul(xl, w[:, :c].T.to(x.dtype)) + feat).permute(0, 4, 1, 2, 3)
         y = torch.einsum("oc,bcxyz->boxyz", w[:, :c].to(x.dtype), x)
         for axis, (size, off) in enumerate(zip(x.shape[2:], offset)):
             f = fourier_axis(size, self.coord_features, off, x.device).to(w.dtype)  # (2n, size)

@@ -204,19 +204,23 @@ def test_solid_interior_is_two_erosions_by_one_voxel():
         assert ref.sum() > 0 and not ref[..., 0].any()  # the border layer is eroded (outside = empty)
 
 
-def test_mix_coords_equals_the_one_by_one_conv_of_the_concatenated_features():
-    """UpsampleCNN.mix_coords (two GEMMs, separable features) == mix(cat([x, fourier_coords])), values and grads."""
+@pytest.mark.parametrize("layout", [torch.contiguous_format, torch.channels_last_3d])
+def test_mix_coords_equals_the_one_by_one_conv_of_the_concatenated_features(layout):
+    """UpsampleCNN.mix_coords (two GEMMs, separable features) == mix(cat([x, fourier_coords])), values and grads,
+    in both layouts (channels_last_3d: the CPU trainer's, a GEMM on a view whose output stays channels_last)."""
     from artdeco_lite.networks import UpsampleCNN, fourier_coords
 
     torch.manual_seed(0)
     net = UpsampleCNN(1, 3, 8, coord_features=6)
-    x = torch.randn(2, 16, 12, 10, 8, dtype=torch.float64, requires_grad=True)
+    x = torch.randn(2, 16, 12, 10, 8, dtype=torch.float64).contiguous(memory_format=layout).requires_grad_()
     net = net.double()
     off = (3, 5, 7)
     ff = fourier_coords(x.shape[2:], 6, off).double()
     ref = net.mix(torch.cat([x, ff.expand(2, -1, -1, -1, -1)], 1))
     out = net.mix_coords(x, off)
     assert torch.allclose(out, ref, atol=1e-6)  # fourier_axis is float32: its rounding, nothing else
+    if layout == torch.channels_last_3d:  # no copy back to the default layout
+        assert out.is_contiguous(memory_format=layout)
     params = [x, net.mix.weight, net.mix.bias]
     g_ref = torch.autograd.grad((ref * ref.detach().sin()).sum(), params)
     g_out = torch.autograd.grad((out * out.detach().sin()).sum(), params)
