@@ -172,10 +172,10 @@ def roofline_worker(k: int, width: int, threads: int, category: str, repeats: in
 
 def print_roofline(roof: dict, peak: dict, fast_row: dict) -> None:
     """The roofline table: per layer, MACs needed (naive / fast), CPU time, GMAC per CPU second, % of peak."""
-    top = max(peak["gemm"], peak["conv"])  # the measured per-core peak
+    top = peak["peak"]  # the measured per-core peak (the larger of GEMM and conv)
     names = [f"conv{i + 1} (coarse)" for i in range(5)] + ["convT5 (x2)", "conv6", "convT7 (x2)", "conv8 (last)"]
     print(f"\nroofline, w={fast_row['width']} k={fast_row['k']}, both CNNs, CPU time ({roof['threads']} thread(s)); "
-          f"measured {peak.get('dtype', 'bfloat16')} peak per core: GEMM 2048^3 {peak['gemm']:.0f}, conv3d 256->256 {peak['conv']:.0f} GMAC/s; "
+          f"measured {peak['dtype']} peak per core: GEMM 2048^3 {peak['gemm']:.0f}, conv3d 256->256 {peak['conv']:.0f} GMAC/s; "
           f"crop {'x'.join(map(str, roof['crop']))} coarse voxels, mask fills {100 * roof['fill']:.0f} % of it; "
           f"sparse rows L5/L6/L7/out {'/'.join(f'{r:,}' for r in roof['rows'])}")
     print(f"{'layer':>14} {'naive GMAC':>10} {'fast GMAC':>9} {'fast CPU ms':>11} {'GMAC/s':>7} {'% of peak':>9} "

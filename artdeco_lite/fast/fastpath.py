@@ -39,8 +39,8 @@ import torch.nn.functional as F
 from .sparse_cnn import SparsePlan, sparse_forward, sparse_plan
 from ..voxels import dilate_t, downsample_max_t
 
-__all__ = ["BF16_PATH", "FP32_PATH", "bf16_disabled", "bf16_is_fast", "choose_path", "describe", "measured_peak", "crop_box",
-           "SparsePlan", "sparse_plan", "sparse_forward", "SPARSE_MIN_WIDTH", "SPARSE_MAX_FILL", "FastOutput",
+__all__ = ["BF16_PATH", "FP32_PATH", "bf16_disabled", "bf16_is_fast", "choose_path", "describe", "measured_peak",
+           "crop_box", "SparsePlan", "sparse_plan", "sparse_forward", "SPARSE_MIN_WIDTH", "SPARSE_MAX_FILL", "FastOutput",
            "run_detailizer"]
 
 BF16_PATH = "bf16+channels_last"
