@@ -21,8 +21,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from artdeco_lite.api import load_detailizer  # noqa: E402
 from artdeco_lite.networks import Detailizer  # noqa: E402
-from artdeco_lite.paths import data_path  # noqa: E402
 from artdeco_lite.toy.evaluation import render_views, test_shapes  # noqa: E402
 from artdeco_lite.toy.judge import JUDGE_CLASSES, classify  # noqa: E402
 
@@ -57,12 +57,11 @@ def main(argv=None) -> None:
     ap.add_argument("--shapes", type=int, default=10, help="shapes per category (the evaluation uses 10 in all)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
+    try:
+        det = load_detailizer(args.detailizer)  # a shipped name or a .pt file
+    except (FileNotFoundError, ValueError) as e:
+        raise SystemExit(f"no detailizer file {args.detailizer}: {e}") from None
     path = Path(args.detailizer)
-    if not path.suffix:
-        path = data_path("checkpoints") / f"{args.detailizer}.pt"
-    if not path.is_file():
-        raise SystemExit(f"no detailizer file {path}")
-    det = Detailizer.load(path).eval()
     meta = det.metadata
     cats = args.category or list(meta.get("categories") or ())
     if not cats:
