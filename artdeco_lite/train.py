@@ -38,7 +38,7 @@ from .losses import mask_loss, sds_loss, total_loss
 from .networks import Detailizer, DetailizerConfig
 from .render import render, render_coarse_opacity
 from .runlog import RunLog, TrainingInterrupted, stop_on_signals
-from .schedules import CurriculumSchedules
+from .schedules import CurriculumSchedules, Ramp
 from .train_config import TrainConfig
 from .voxels import upsample_nearest_t, validate_voxels
 
@@ -118,6 +118,13 @@ def detailizer_config(cfg: TrainConfig) -> DetailizerConfig:
                             density_scale=cfg.density_scale, density_activation=cfg.density_activation,
                             pos_grid=cfg.pos_grid, pos_grid_mode=cfg.pos_grid_mode, pos_grid_cell=cfg.pos_grid_cell,
                             solid_interior=cfg.solid_interior, shell_bias=cfg.shell_bias)
+
+
+def plane_lr(cfg: TrainConfig, step: int) -> float:
+    """The position planes' lr at ``step``: ``pos_grid_lr`` through stage 1, then linear to
+    ``pos_grid_lr * pos_grid_lr_end`` at the last step (a DEPARTURE for long runs; 1 = constant)."""
+    last = max(cfg.steps - 1, cfg.stage1_steps)
+    return cfg.pos_grid_lr * Ramp(cfg.stage1_steps, 1.0, cfg.pos_grid_lr_end, last)(step)
 
 
 def make_optimizer(model: Detailizer, cfg: TrainConfig) -> torch.optim.AdamW:
@@ -285,6 +292,8 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
             loss, info, rgb, op, m_hat = render_losses(fields.density.float(), fields.albedo.float(), fields.mask,
                                                        coarse_target(v, fields.mask, cfg), guidance, cond, cfg,
                                                        sched, s, gen)
+            if cfg.pos_grid:  # group 2: the planes (make_optimizer)
+                opt.param_groups[2]["lr"] = plane_lr(cfg, s)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             distributed.average_gradients(model, ctx)  # several processes: mean gradient over the ranks

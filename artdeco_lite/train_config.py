@@ -50,6 +50,8 @@ class TrainConfig:
     # upsampled to 64^2). With 1-voxel texels (1) the planes random-walk in the 1-2 voxel band, which the prior's 32 px
     # renders cannot see: a per-voxel speckle 2.6-16x the truth's fine-band energy (data/README.md, "Detailizers")
     pos_grid_lr: float = 0.1  # Adam lr of those planes (no weight decay): a grid needs a far larger lr than weights
+    pos_grid_lr_end: float = 1.0  # the planes' lr at the last step / pos_grid_lr, linear over stage 2 (1 = constant).
+    # Experiment for longer runs: at 1600 steps and a constant lr the planes grew 2-voxel stripes (data/README.md)
     coord_features: int = 6  # DEPARTURE: sin/cos features of the fine-voxel coordinates (6 periods per axis) mixed
     # in after the last upsampling (CoordConv); alone they do not break the symmetry (flat teal), with pos_grid they help
     density_activation: str = "sigmoid"  # DEPARTURE: v_d = density_scale * sigmoid(G_d + bias) * v_m, bounded. The
@@ -152,6 +154,8 @@ class TrainConfig:
         if not self.density_scale > 0 or not self.pos_grid_lr > 0 or not self.albedo_lr_mult > 0:
             raise ValueError(f"density_scale, pos_grid_lr and albedo_lr_mult must be > 0; got {self.density_scale}, "
                              f"{self.pos_grid_lr}, {self.albedo_lr_mult}")
+        if not 0.0 <= self.pos_grid_lr_end <= 1.0:
+            bad("pos_grid_lr_end", "must lie in [0, 1] (1 = a constant plane lr)")
         if not self.mask_outside_weight >= 0:
             bad("mask_outside_weight", "must be >= 0 (1 = the paper's symmetric Eq. (2))")
         if self.shell_bias < 0:

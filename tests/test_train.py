@@ -111,6 +111,25 @@ def test_two_stages_and_one_stage_ablation():
     assert [h["lambda_reg"] for h in one] == [h["lambda_reg"] for h in hist]  # ... with the same schedules
 
 
+def test_plane_lr_schedule_and_the_trainer_applies_it():
+    from artdeco_lite.train import plane_lr
+
+    const = tiny(steps=10, stage1_fraction=0.2)
+    assert [plane_lr(const, s) for s in range(10)] == [const.pos_grid_lr] * 10  # default: constant (the shipped set)
+    cfg = tiny(steps=10, stage1_fraction=0.2, pos_grid_lr_end=0.1)
+    lrs = [plane_lr(cfg, s) for s in range(10)]
+    assert lrs[:3] == [cfg.pos_grid_lr] * 3  # stage 1 (steps 0, 1) and the first stage-2 step
+    assert lrs[-1] == pytest.approx(0.1 * cfg.pos_grid_lr) and all(a > b for a, b in zip(lrs[2:], lrs[3:]))
+    # lr 0 on the last step: the planes stop moving there, the CNNs do not
+    run = tiny(steps=4, stage1_fraction=0.5, pos_grid=32, pos_grid_lr_end=0.0)
+    three, _ = train_detailizer(run, prior(), shapes=SHAPES, progress=False, stop_at=3)
+    four, _ = train_detailizer(run, prior(), shapes=SHAPES, progress=False)
+    a, b = three.state_dict(), four.state_dict()
+    assert torch.equal(a["pos_density"], b["pos_density"]) and torch.equal(a["pos_albedo"], b["pos_albedo"])
+    assert not torch.equal(a["G_d.layers.0.weight"], b["G_d.layers.0.weight"])
+    assert not torch.equal(a["pos_albedo"], torch.zeros_like(a["pos_albedo"]))  # they did move before
+
+
 @pytest.mark.parametrize("bf16", [False, True])
 def test_resume_is_bit_identical(tmp_path, bf16):
     base = tiny(steps=6, stage1_fraction=0.5, checkpoint_every=2, bf16=bf16)
@@ -161,6 +180,7 @@ def test_per_shape_baseline():
     (dict(num_threads=0), "num_threads"), (dict(bf16="yes"), "bf16"),
     (dict(ism_interval=0.0), "ism_interval"), (dict(ism_inversion_steps=0), "ism_interval"),
     (dict(mask_outside_weight=-1.0), "mask_outside_weight"), (dict(shell_bias=-1.0), "shell_bias"),
+    (dict(pos_grid_lr_end=1.5), "pos_grid_lr_end"),
     # wrong kinds (a --set or config-file value): a ValueError naming the field, never a TypeError
     (dict(lr="abc"), "lr must be a finite number"), (dict(k=[16]), "k must be an integer"),
     (dict(betas=5), "betas"), (dict(categories="chair"), "categories"), (dict(prompt=3), "prompt"),
