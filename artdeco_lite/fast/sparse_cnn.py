@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from ..networks import fourier_features_at
 from ..voxels import dilate_t
 
-__all__ = ["SparsePlan", "sparse_plan", "sparse_forward", "layer_macs"]
+__all__ = ["SparsePlan", "sparse_plan", "sparse_forward", "coarse_layer", "fine_forward", "layer_macs"]
 
 _TAPS2 = torch.tensor([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)])  # {0,1}^3, x outermost
 _TAPS3 = torch.tensor([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)])  # 3^3 offsets
@@ -194,12 +194,33 @@ def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype, l
         ``offset``: fine-voxel index of the crop's corner in the whole grid (the coordinate features are absolute).
     """
     lap = lap or (lambda i: None)
-    prep = _prepared(net, dtype)
-    h = v.to(dtype).contiguous(memory_format=torch.channels_last_3d if dtype == torch.bfloat16 else
-                               torch.contiguous_format)
-    for i, (layer, (w, b)) in enumerate(zip(net.layers[:5], prep[:5])):  # the coarse convs (dilations 1,2,2,1,1)
-        h = F.leaky_relu_(F.conv3d(h, w, b, padding=layer.padding, dilation=layer.dilation), net.slope)
+    h = as_kernel_input(v, dtype)
+    for i in range(5):  # the coarse convs (dilations 1,2,2,1,1)
+        h = coarse_layer(net, i, h, dtype)
         lap(i)
+    return fine_forward(net, h, plan, dtype, lap, offset)
+
+
+def as_kernel_input(v: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """(1, 1, a, b, c) occupancy in the dtype and memory layout the coarse convs take."""
+    return v.to(dtype).contiguous(memory_format=torch.channels_last_3d if dtype == torch.bfloat16 else
+                                  torch.contiguous_format)
+
+
+def coarse_layer(net, i: int, h: torch.Tensor, dtype: torch.dtype, padding: bool = True) -> torch.Tensor:
+    """Coarse conv ``i`` (0..4) + LeakyReLU on ``h`` (1, C, a, b, c). ``padding=False``: a "valid" conv, the output
+    shrinks by the dilation on each side (the incremental editor pads the whole grid itself, then takes slices)."""
+    layer, (w, b) = net.layers[i], _prepared(net, dtype)[i]
+    return F.leaky_relu_(F.conv3d(h, w, b, padding=layer.padding if padding else 0, dilation=layer.dilation),
+                         net.slope)
+
+
+def fine_forward(net, h: torch.Tensor, plan: SparsePlan, dtype: torch.dtype, lap=None,
+                 offset=(0, 0, 0)) -> torch.Tensor:
+    """Layers 5-8 of :func:`sparse_forward` from the coarse features ``h`` (1, 8w, a, b, c) (layer 4's output on the
+    crop the plan was built for) -> (N8, C_out) float32 pre-activation outputs at ``plan.out``."""
+    lap = lap or (lambda i: None)
+    prep = _prepared(net, dtype)
     rows = h[0].permute(1, 2, 3, 0).reshape(-1, h.shape[1])  # (k^3, 8w): a view for channels_last
     rows = torch.cat([rows, rows.new_zeros(1, rows.shape[1])])
     for i, idx, (w, b) in zip((5, 6, 7), (plan.idx5, plan.idx6, plan.idx7), prep[5:8]):

@@ -145,7 +145,8 @@ def make_detailizer(choice: str = UNTRAINED, seed: int = 0):
 
 
 def timed_detailize(detailizer, v) -> tuple[np.ndarray, np.ndarray, float]:
-    """``detailizer.detailize(v)`` -> (density (K, K, K), albedo (K, K, K, 3), wall seconds)."""
+    """``detailizer.detailize(v)`` -> (density (K, K, K), albedo (K, K, K, 3), wall seconds). ``detailizer``: a
+    ``Detailizer`` or anything with its ``detailize`` (the editor passes an ``IncrementalDetailizer``)."""
     t0 = time.perf_counter()
     density, albedo = detailizer.detailize(v)
     return density, albedo, time.perf_counter() - t0
@@ -173,7 +174,10 @@ class VoxelEditor:
     Attributes: controls ``detailizer_dd, category_dd, seed_box, k_buttons, start_dd, x_range, y_range, z_range,
     add_button, remove_button, undo_button, export_button, threshold_box``; outputs ``coarse_image,
     detail_image, time_label, status``; state ``voxels, density, albedo, n_detailizations, timings``
-    (list of dicts: k, seconds, path).
+    (list of dicts: k, seconds, path, update: "full", "edit" or "unchanged").
+
+    Every edit after the first runs :class:`artdeco_lite.fast.incremental.IncrementalDetailizer`: the network is
+    recomputed only within its receptive field of the changed coarse voxels (the same fields as ``detailize``).
     """
 
     def __init__(self, detailizer=None, category: str = "chair", seed: int = 0, k: int = 16,
@@ -190,6 +194,7 @@ class VoxelEditor:
         self.n_detailizations, self.timings, self.history = 0, [], []
         self.explorers = []  # rotatable 3D views that follow every detailization (explore())
         self.voxels = self.density = self.albedo = None
+        self._incremental = None  # fast.incremental.IncrementalDetailizer of self.detailizer (made on first use)
         self.last_export: Path | None = None
         choices = detailizer_choices()
         if detailizer is None or isinstance(detailizer, str):
@@ -355,10 +360,17 @@ class VoxelEditor:
 
     # ---------------------------------------------------------------- detailize + draw
     def _detailize(self):
-        self.density, self.albedo, dt = timed_detailize(self.detailizer, self.voxels)
+        from ..fast.incremental import IncrementalDetailizer
+
+        if getattr(self._incremental, "model", None) is not self.detailizer:  # a new detailizer: a fresh cache
+            self._incremental = IncrementalDetailizer(self.detailizer)
+        inc = self._incremental  # an edit recomputes only what the changed coarse voxels reach (same fields)
+        self.density, self.albedo, dt = timed_detailize(inc, self.voxels)
         self.n_detailizations += 1
-        path = getattr(self.detailizer, "last_path", None)
-        self.timings.append({"k": self.k, "seconds": dt, "path": path})
+        path = inc.last_path
+        self.timings.append({"k": self.k, "seconds": dt, "path": path, "update": inc.last_update})
+        path = f"{path}, {inc.last_update}" + (f" of {inc.last_changed} coarse voxels" if inc.last_update == "edit"
+                                               else "")
         t0 = time.perf_counter()
         self._draw_coarse()
         self._draw_detail()
