@@ -148,8 +148,8 @@ class IncrementalDetailizer:
         sub = _grow(hull, FINE_MARGIN, k)  # the sub-crop the plan and the fine layers run on
         offset = tuple(f * a for a, _ in sub)
         local = [tuple(slice(f * (a - s), f * (b - s)) for (a, b), (s, _) in zip(r, sub)) for r in regions]
-        mask = model.mask(v)
-        m_sub = mask[_window(sub, f)]
+        v_sub = v[_window(sub)]
+        m_sub = model.mask(v_sub)  # the mask of the sub-crop: wrong only within one coarse voxel of its cut edges
         inner = torch.zeros_like(m_sub[0, 0], dtype=torch.bool)  # the recomputed outputs (sub-crop-local)
         for sl in local:
             inner[sl] = True
@@ -163,7 +163,6 @@ class IncrementalDetailizer:
         if need.any():
             plan = sparse_plan(need.cpu())
             plan = type(plan)(*(t.to(v.device) for t in plan))
-            v_sub = v[_window(sub)]
             d, a = [fine_forward(net, layers[-1][_window(sub)], plan, dtype, offset=offset)
                     for net, layers in zip((model.G_d, model.G_a), self._hs)]
             p = tuple((plan.out + plan.out.new_tensor(offset)).T)
@@ -172,7 +171,7 @@ class IncrementalDetailizer:
             self._density[0, 0][p] = dens[0, 0] * m_sub[0, 0][tuple(plan.out.T)]
             self._albedo[0].permute(1, 2, 3, 0)[p] = alb[0].T
         if model.config.solid_interior:  # the dense floor (an erosion by 2 fine voxels: exact inside the margin)
-            floor = model.solid_interior(v[_window(sub)])
+            floor = model.solid_interior(v_sub)
             for r, sl in zip(regions, local):
                 win = _window(r, f)
                 self._density[win] = torch.maximum(self._density[win], floor[(...,) + sl])
