@@ -145,9 +145,21 @@ def _denoise(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t):
     return x, t, t_img, eps, x_t, eps_cfg, eps_text
 
 
-def _finish(x: torch.Tensor, target: torch.Tensor, t: torch.Tensor, x0_hat: torch.Tensor) -> SDSOutput:
-    """loss = 0.5 * sum((x - target)^2) / N with a detached target, so d loss / d x = (x - target) / N."""
+def _finish(x: torch.Tensor, target: torch.Tensor, t: torch.Tensor, x0_hat: torch.Tensor,
+            target_clip: float = 0.0) -> SDSOutput:
+    """loss = 0.5 * sum((x - target)^2) / N with a detached target, so d loss / d x = (x - target) / N.
+
+    ``target_clip`` c > 0 (DEPARTURE, issue 11; 0 = off = the paper): clip the target to the colours
+    [c, 1 - c], i.e. [2c - 1, 1 - 2c] in a pixel-space prior's [-1, 1] (DDPM's "clip x0"). At CFG 7.5 the
+    ISM target asks for colours beyond [0, 1] on 4-21 % of the shipped detailizers' pixel channels; a sigmoid
+    albedo can only chase them with ever larger logits (Adam steps do not shrink with the gradient), and the
+    saturated albedo then has no gradient left (data/README.md, "Albedo saturation")."""
     target = torch.nan_to_num(target.detach())
+    if target_clip:
+        if not 0.0 < target_clip < 0.5 or x.shape[1] != 3:
+            raise ValueError(f"target_clip needs 0 < c < 0.5 and a pixel-space prior (3 channels); got c = "
+                             f"{target_clip!r}, {x.shape[1]} channels")
+        target = target.clamp(2.0 * target_clip - 1.0, 1.0 - 2.0 * target_clip)
     loss = 0.5 * ((x - target) ** 2).sum() / x.shape[0]
     grad = (x - target).detach()
     return SDSOutput(loss, t, grad, float(grad.norm()), x0_hat.detach())
@@ -156,7 +168,7 @@ def _finish(x: torch.Tensor, target: torch.Tensor, t: torch.Tensor, x0_hat: torc
 def sds_loss_eps(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: torch.Tensor | None,
                  t_range: tuple[float, float] = (0.02, 0.98), guidance_scale: float = 50.0,
                  weighting: str = "sds", generator: torch.Generator | None = None,
-                 t: torch.Tensor | None = None) -> SDSOutput:
+                 t: torch.Tensor | None = None, target_clip: float = 0.0) -> SDSOutput:
     """Classic SDS (DreamFusion; threestudio): ``grad = w(t) (eps_hat_cfg - eps)``.
 
     Parameters
@@ -182,13 +194,13 @@ def sds_loss_eps(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w:
     w = sds_weight(weighting, guidance, t_img, like=x)
     grad = torch.nan_to_num(w * (eps_cfg - eps))
     x0_hat = guidance.schedule.predict_x0(x_t, eps_cfg, t_img)
-    return _finish(x, x.detach() - grad, t, x0_hat)
+    return _finish(x, x.detach() - grad, t, x0_hat, target_clip)
 
 
 def sds_loss_x0(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: torch.Tensor | None,
                 t_range: tuple[float, float] = (0.02, 0.98), guidance_scale: float = 50.0,
                 recon_std_rescale: float = 0.5, generator: torch.Generator | None = None,
-                t: torch.Tensor | None = None) -> SDSOutput:
+                t: torch.Tensor | None = None, target_clip: float = 0.0) -> SDSOutput:
     """x0-reconstruction SDS, paper Eq. (1) / official code: ``loss = 0.5 * sum((x - x0_hat.detach())^2) / N``.
 
     ``x0_hat`` is reconstructed from the CFG noise estimate. With ``recon_std_rescale = r > 0`` it is replaced by
@@ -208,7 +220,7 @@ def sds_loss_x0(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: 
     if recon_std_rescale > 0:
         x0_hat = std_rescale(x0_hat, sched.predict_x0(x_t, eps_text, t_img), int(guidance.num_views),
                              recon_std_rescale)
-    return _finish(x, x0_hat, t, x0_hat)
+    return _finish(x, x0_hat, t, x0_hat, target_clip)
 
 
 def std_rescale(target: torch.Tensor, target_text: torch.Tensor, num_views: int, r: float) -> torch.Tensor:
@@ -240,7 +252,8 @@ def ddim_invert(guidance: Guidance, x: torch.Tensor, t_from: torch.Tensor, t_to:
 def sds_loss_ism(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: torch.Tensor | None,
                  t_range: tuple[float, float] = (0.02, 0.5), guidance_scale: float = 7.5, interval: float = 0.08,
                  inversion_steps: int = 2, generator: torch.Generator | None = None,
-                 t: torch.Tensor | None = None, recon_std_rescale: float = 0.0) -> SDSOutput:
+                 t: torch.Tensor | None = None, recon_std_rescale: float = 0.0,
+                 target_clip: float = 0.0) -> SDSOutput:
     """Interval Score Matching (LucidDreamer, Liang et al. CVPR 2024, Eq. (13)); DEPARTURE from the paper's SDS.
 
     x_0 (the render) is inverted with unconditional DDIM to x_s (``inversion_steps`` steps, s = t - interval T),
@@ -270,7 +283,7 @@ def sds_loss_ism(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w:
             target_text = x.detach() - torch.nan_to_num((sg / a) * (eps_text - eps_s))
             target = std_rescale(target, target_text, int(guidance.num_views), recon_std_rescale)
         x0_hat = sched.predict_x0(x_t, eps_cfg, t_img)
-    return _finish(x, target, t, x0_hat)
+    return _finish(x, target, t, x0_hat, target_clip)
 
 
 SDS_FORMS = ("x0", "eps", "ism")
@@ -278,16 +291,17 @@ SDS_FORMS = ("x0", "eps", "ism")
 
 def sds_loss(form: str, guidance: Guidance, rgb, cond, c2w, *, t_range, guidance_scale, generator=None,
              weighting: str = "sds", recon_std_rescale: float = 0.5, t=None, ism_interval: float = 0.08,
-             ism_inversion_steps: int = 2) -> SDSOutput:
+             ism_inversion_steps: int = 2, target_clip: float = 0.0) -> SDSOutput:
     """Dispatch to :func:`sds_loss_x0` (``form="x0"``, official), :func:`sds_loss_eps` (``form="eps"``) or
     :func:`sds_loss_ism` (``form="ism"``)."""
     if form == "x0":
-        return sds_loss_x0(guidance, rgb, cond, c2w, t_range, guidance_scale, recon_std_rescale, generator, t)
+        return sds_loss_x0(guidance, rgb, cond, c2w, t_range, guidance_scale, recon_std_rescale, generator, t,
+                           target_clip)
     if form == "eps":
-        return sds_loss_eps(guidance, rgb, cond, c2w, t_range, guidance_scale, weighting, generator, t)
+        return sds_loss_eps(guidance, rgb, cond, c2w, t_range, guidance_scale, weighting, generator, t, target_clip)
     if form == "ism":
         return sds_loss_ism(guidance, rgb, cond, c2w, t_range, guidance_scale, ism_interval, ism_inversion_steps,
-                            generator, t, recon_std_rescale)
+                            generator, t, recon_std_rescale, target_clip)
     raise ValueError(f"SDS form must be one of {SDS_FORMS}; got {form!r}")
 
 

@@ -80,7 +80,7 @@ def render_losses(density, albedo, occupancy, target, guidance: Guidance, cond, 
     sds = sds_loss(cfg.sds_form, guidance, out.rgb, cond, cams.c2w.to(out.rgb.device), t_range=(t_min, t_max),
                    guidance_scale=cfg.guidance_scale, generator=gen, weighting=cfg.weighting,
                    recon_std_rescale=cfg.recon_std_rescale, ism_interval=cfg.ism_interval,
-                   ism_inversion_steps=cfg.ism_inversion_steps)
+                   ism_inversion_steps=cfg.ism_inversion_steps, target_clip=cfg.target_clip)
     reg = mask_loss(out.opacity, m_hat, cfg.mask_outside_weight)
     loss = total_loss(sds.loss, reg, lam)
     info = {"step": step, "stage": sched.stage(step), "loss": float(loss.detach()), "sds": float(sds.loss.detach()),

@@ -91,6 +91,8 @@ class TrainConfig:
     recon_std_rescale: float = 1.0  # DEPARTURE: x0 and ism forms: blend of the std-rescaled target (official 0.5, x0
     # form only). ISM amplifies CFG's direction (colour drift); the full rescale caps the target's contrast at the
     # text-only target's: style 63 -> 75 (striped cake), 54 -> 79 (mossy table) vs 0.5. No rescale: black-red bricks
+    target_clip: float = 0.0  # experiment (issue 11): clip the SDS target to the colours [c, 1 - c] (0 = off = the
+    # paper). The ISM target asks for colours beyond [0, 1]; a sigmoid albedo chases them into saturation (losses._finish)
     t_fixed: tuple[float, float] | None = (0.02, 0.5)  # DEPARTURE: t ~ U(0.02, 0.5) every step instead of the official
     # ramps from 0.98 (large t re-draws the texture at a new random phase every step); None = the official ramps
     lambda_reg_scale: float = 30.0  # lambda_reg(step) = scale * the official schedule (1e4 -> 10 in stage 1,
@@ -167,6 +169,8 @@ class TrainConfig:
         if not 0.0 < self.ism_interval < 1.0 or self.ism_inversion_steps < 1:
             raise ValueError(f"ism_interval must lie in (0, 1) and ism_inversion_steps be >= 1; got "
                              f"{self.ism_interval}, {self.ism_inversion_steps}")
+        if not 0.0 <= self.target_clip < 0.5:
+            bad("target_clip", "must lie in [0, 0.5) (0 = off)")
         if not 0.0 <= self.recon_std_rescale <= 1.0:
             bad("recon_std_rescale", "must lie in [0, 1]")
         if not 0.0 <= self.lambda_reg_scale < float("inf"):

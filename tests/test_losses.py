@@ -314,3 +314,27 @@ def test_ism_bad_arguments():
     for kw in (dict(interval=0.0), dict(interval=1.0), dict(inversion_steps=0)):
         with pytest.raises(ValueError, match="ISM needs"):
             sds_loss_ism(guid, make_rgb(), cond, None, **kw)
+
+
+@pytest.mark.parametrize("form", ["x0", "eps", "ism"])
+def test_target_clip_bounds_the_target_to_the_reachable_colours(form):
+    """A prompt mean beyond the image range (CFG 7.5 overshoots it further): unclipped, the target leaves [-1, 1];
+    clipped at c = 0.05 it stays in [2c - 1, 1 - 2c] = [-0.9, 0.9], and the pixels already inside keep their
+    gradient exactly."""
+    mu = torch.full((3, 16, 16), 0.95)
+    mu[0] = -0.95
+    mu[:, :, :8] = 0.0  # half the image well inside the range
+    guid = GaussianGuidance({PROMPT: mu}, std=S0, num_views=4)
+    cond = guid.encode_prompt([PROMPT])
+    rgb = make_rgb()
+    x = rgb.detach() * 2 - 1
+    t = torch.tensor([300, 120])
+    run = lambda c: sds_loss(form, guid, rgb, cond, None, t_range=(0.02, 0.5), guidance_scale=7.5, t=t,  # noqa: E731
+                             generator=torch.Generator().manual_seed(0), target_clip=c).grad
+    raw, clipped = x - run(0.0), x - run(0.05)
+    assert float(raw.abs().max()) > 1.0
+    assert float(clipped.abs().max()) <= 0.9 + 1e-6
+    inside = raw.abs() <= 0.9
+    assert inside.any() and torch.equal(clipped[inside], raw[inside])
+    with pytest.raises(ValueError, match="target_clip"):
+        run(0.5)

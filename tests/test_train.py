@@ -180,7 +180,7 @@ def test_per_shape_baseline():
     (dict(num_threads=0), "num_threads"), (dict(bf16="yes"), "bf16"),
     (dict(ism_interval=0.0), "ism_interval"), (dict(ism_inversion_steps=0), "ism_interval"),
     (dict(mask_outside_weight=-1.0), "mask_outside_weight"), (dict(shell_bias=-1.0), "shell_bias"),
-    (dict(pos_grid_lr_end=1.5), "pos_grid_lr_end"),
+    (dict(pos_grid_lr_end=1.5), "pos_grid_lr_end"), (dict(target_clip=0.5), "target_clip"),
     # wrong kinds (a --set or config-file value): a ValueError naming the field, never a TypeError
     (dict(lr="abc"), "lr must be a finite number"), (dict(k=[16]), "k must be an integer"),
     (dict(betas=5), "betas"), (dict(categories="chair"), "categories"), (dict(prompt=3), "prompt"),
