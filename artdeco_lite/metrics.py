@@ -44,7 +44,8 @@ from .voxels import downsample_max, upsample_nearest, validate_voxels
 
 __all__ = ["OCCUPANCY_THRESHOLD", "StructureScores", "binarize", "voxelize_density", "strict_iou", "loose_iou",
            "structure_scores", "TEXTURE_SIZE", "TEXTURE_SIGMA", "BAND_SIGMAS", "texture_energy", "band_energies",
-           "band_periods", "texture_period", "carved_fraction", "grown_fraction", "surface_detail", "gaussian_blur", "view_consistency"]
+           "band_periods", "texture_period", "carved_fraction", "grown_fraction", "surface_detail", "gaussian_blur",
+           "view_consistency", "albedo_saturation"]
 
 OCCUPANCY_THRESHOLD = 30.0  # supplementary, Strict-IoU: "voxelize the density field using a threshold value of 30"
 TEXTURE_SIZE = 32  # image side the texture figures are measured at (the toy prior's resolution)
@@ -291,3 +292,18 @@ def surface_detail(density, coarse, threshold: float = OCCUPANCY_THRESHOLD) -> f
     if not occ.any():
         return math.nan
     return _faces_per_voxel(occ) / _faces_per_voxel(up) - 1.0
+
+
+def albedo_saturation(density, albedo, threshold: float = OCCUPANCY_THRESHOLD, eps: float = 0.01) -> float:
+    """Share of the albedo channels of the occupied voxels (``density > threshold``) below ``eps`` or above
+    ``1 - eps``: (K, K, K) density, (K, K, K, 3) albedo -> [0, 1], nan for an empty output. The toy world's truth
+    scores 0 for every style but dotted (pure white dots: ~0.1); a sigmoid albedo driven past the palette
+    (issue 11) approaches 1, and loses its gradient with it."""
+    occ = _check_density(density) > threshold
+    a = np.asarray(albedo, dtype=np.float32)
+    if a.shape != occ.shape + (3,):
+        raise ValueError(f"albedo must be (K, K, K, 3) for a (K, K, K) density; got {a.shape} and {occ.shape}")
+    if not occ.any():
+        return math.nan
+    on = a[occ]
+    return float(np.mean((on < eps) | (on > 1.0 - eps)))

@@ -280,3 +280,41 @@ def test_carving_visibility_wood_grooves_hide_in_albedo_only_renders_brick_and_g
         assert 0.0 <= r["carving"] <= 1.0 and r["flat"] >= r["carving"] - 0.05, r  # colour shows more than carving
     with pytest.raises(ValueError):
         evaluation.carving_visibility("no-such-style", v)
+
+
+def test_albedo_saturation_separates_the_truth_from_a_saturated_albedo():
+    """The truth's palettes do not saturate (0 for every style but dotted's pure white dots); the same shape with
+    each channel pushed to 0 or 1
+    (what a sigmoid albedo driven past the palette becomes) scores 1; a half-saturated mix scores about 0.5."""
+    from artdeco_lite.metrics import albedo_saturation
+
+    _, styles, v = _toy()
+    for style in styles.STYLES:
+        d, a = styles.apply_style(style, v, seed=1)
+        assert albedo_saturation(d, a) == 0.0 if style != "dotted" else 0.0 < albedo_saturation(d, a) < 0.2, style
+    d, a = styles.apply_style("brick", v, seed=1)
+    binary = (a > 0.5).astype(np.float32)  # every channel at 0 or 1
+    assert albedo_saturation(d, binary) == 1.0
+    half = a.copy()
+    half[::2] = binary[::2]
+    assert 0.4 < albedo_saturation(d, half) < 0.6
+    assert np.isnan(albedo_saturation(np.zeros_like(d), a))  # nothing occupied
+    with pytest.raises(ValueError, match="albedo"):
+        albedo_saturation(d, a[..., :2])
+
+
+def test_albedo_saturation_script_rows(capsys):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("albedo_saturation",
+                                                  Path(__file__).parent.parent / "scripts" / "albedo_saturation.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    from artdeco_lite.networks import Detailizer
+
+    torch.manual_seed(0)
+    det = Detailizer(width=2, density_bias=40.0).eval()  # untrained: albedo near 0.5, nothing saturated
+    det.metadata.update(prompt="a brick building", category="building")
+    ours, truth = mod.saturation_row(det, shapes_per_category=1)
+    assert ours == 0.0 and truth == 0.0
