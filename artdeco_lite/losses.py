@@ -27,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 
 from .guidance import Guidance
 
@@ -319,6 +320,22 @@ def mask_loss(opacity: torch.Tensor, coarse_opacity: torch.Tensor, outside_weigh
         raise ValueError(f"outside_weight must be >= 0; got {outside_weight!r}")
     err = opacity.float() - coarse_opacity.float().detach()
     return (torch.where(err > 0, float(outside_weight), 1.0) * err ** 2).mean()
+
+
+def albedo_bound_loss(albedo: torch.Tensor, mask: torch.Tensor, bound: float) -> torch.Tensor:
+    """DEPARTURE (issue 11, experiment): ``mean(relu(|logit(albedo)| - bound)^2)`` over the masked voxels' channels.
+
+    albedo (B, 3, K, K, K) = sigmoid of the network's logits, mask (B, 1, K, K, K) = v_m. Zero while every logit lies
+    in [-bound, bound] (albedo in [sigmoid(-bound), sigmoid(bound)]: 0.018-0.982 at 4); beyond, a restoring force.
+    The prior sees the render at 32 px, the average of 2x2 pixels of the 64 px render: directions the average does
+    not see get no SDS gradient, and a sigmoid albedo drifts there into saturation, where it has no gradient left.
+    """
+    if not bound > 0:
+        raise ValueError(f"bound must be > 0; got {bound!r}")
+    logit = torch.logit(albedo.float().clamp(1e-6, 1.0 - 1e-6))
+    excess = F.relu(logit.abs() - float(bound)) ** 2
+    m = (mask > 0).expand_as(excess)
+    return excess[m].mean() if m.any() else excess.sum() * 0.0
 
 
 def total_loss(l_sds: torch.Tensor, l_reg: torch.Tensor, lambda_reg: float) -> torch.Tensor:

@@ -34,7 +34,7 @@ from . import distributed
 from .checkpointing import (atomic_torch_save, capture_rng_state, check_resumable, load_checkpoint,
                             restore_rng_state, training_state)
 from .guidance import Guidance
-from .losses import mask_loss, sds_loss, total_loss
+from .losses import albedo_bound_loss, mask_loss, sds_loss, total_loss
 from .networks import Detailizer, DetailizerConfig
 from .render import render, render_coarse_opacity
 from .runlog import RunLog, TrainingInterrupted, stop_on_signals
@@ -292,6 +292,10 @@ def _train(config, guidance, shapes, resume, progress, stop_at, stage1_shape) ->
             loss, info, rgb, op, m_hat = render_losses(fields.density.float(), fields.albedo.float(), fields.mask,
                                                        coarse_target(v, fields.mask, cfg), guidance, cond, cfg,
                                                        sched, s, gen)
+            if cfg.albedo_logit_bound:  # experiment: a restoring force on saturating albedo logits
+                pen = albedo_bound_loss(fields.albedo, fields.mask, cfg.albedo_logit_bound)
+                loss = loss + cfg.albedo_bound_weight * pen
+                info["albedo_bound"] = float(pen.detach())
             if cfg.pos_grid:  # group 2: the planes (make_optimizer)
                 opt.param_groups[2]["lr"] = plane_lr(cfg, s)
             opt.zero_grad(set_to_none=True)

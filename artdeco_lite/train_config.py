@@ -93,6 +93,10 @@ class TrainConfig:
     # text-only target's: style 63 -> 75 (striped cake), 54 -> 79 (mossy table) vs 0.5. No rescale: black-red bricks
     target_clip: float = 0.0  # experiment (issue 11): clip the SDS target to the colours [c, 1 - c] (0 = off = the
     # paper). The ISM target asks for colours beyond [0, 1]; a sigmoid albedo chases them into saturation (losses._finish)
+    albedo_logit_bound: float = 0.0  # experiment (issue 11): penalise albedo logits beyond +-bound in the mask
+    # (losses.albedo_bound_loss; 0 = off = the paper): the 2x2 pixels behind each of the prior's 32 px are free to
+    # drift apart, and a sigmoid albedo drifts into saturation there (data/README.md, "Albedo saturation")
+    albedo_bound_weight: float = 100.0  # its weight in the loss (only read with albedo_logit_bound > 0)
     t_fixed: tuple[float, float] | None = (0.02, 0.5)  # DEPARTURE: t ~ U(0.02, 0.5) every step instead of the official
     # ramps from 0.98 (large t re-draws the texture at a new random phase every step); None = the official ramps
     lambda_reg_scale: float = 30.0  # lambda_reg(step) = scale * the official schedule (1e4 -> 10 in stage 1,
@@ -169,6 +173,9 @@ class TrainConfig:
         if not 0.0 < self.ism_interval < 1.0 or self.ism_inversion_steps < 1:
             raise ValueError(f"ism_interval must lie in (0, 1) and ism_inversion_steps be >= 1; got "
                              f"{self.ism_interval}, {self.ism_inversion_steps}")
+        if not self.albedo_logit_bound >= 0 or not self.albedo_bound_weight >= 0:
+            raise ValueError(f"albedo_logit_bound and albedo_bound_weight must be >= 0; got {self.albedo_logit_bound}, "
+                             f"{self.albedo_bound_weight}")
         if not 0.0 <= self.target_clip < 0.5:
             bad("target_clip", "must lie in [0, 0.5) (0 = off)")
         if not 0.0 <= self.recon_std_rescale <= 1.0:

@@ -338,3 +338,20 @@ def test_target_clip_bounds_the_target_to_the_reachable_colours(form):
     assert inside.any() and torch.equal(clipped[inside], raw[inside])
     with pytest.raises(ValueError, match="target_clip"):
         run(0.5)
+
+
+def test_albedo_bound_loss_is_zero_inside_and_pulls_saturated_logits_back():
+    from artdeco_lite.losses import albedo_bound_loss
+
+    logits = torch.tensor([-9.0, -4.0, 0.0, 3.0, 6.0]).view(1, 1, 5, 1, 1).expand(1, 3, 5, 1, 1).clone()
+    logits.requires_grad_(True)
+    mask = torch.ones(1, 1, 5, 1, 1)
+    mask[..., 0, :, :] = 0  # the -9 voxel lies outside the mask: not counted
+    loss = albedo_bound_loss(torch.sigmoid(logits), mask, bound=4.0)
+    torch.testing.assert_close(loss, torch.tensor(4.0 / 4), rtol=1e-3, atol=1e-4)  # only 6 -> (6 - 4)^2 / 4 voxels
+    loss.backward()
+    g = logits.grad[0, 0, :, 0, 0]
+    assert g[4] > 0 and torch.all(g[:4] == 0)  # descent lowers the logit 6, leaves the others
+    assert float(albedo_bound_loss(torch.sigmoid(logits.detach()), mask * 0, 4.0)) == 0.0
+    with pytest.raises(ValueError, match="bound"):
+        albedo_bound_loss(torch.sigmoid(logits), mask, 0.0)

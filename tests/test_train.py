@@ -181,6 +181,7 @@ def test_per_shape_baseline():
     (dict(ism_interval=0.0), "ism_interval"), (dict(ism_inversion_steps=0), "ism_interval"),
     (dict(mask_outside_weight=-1.0), "mask_outside_weight"), (dict(shell_bias=-1.0), "shell_bias"),
     (dict(pos_grid_lr_end=1.5), "pos_grid_lr_end"), (dict(target_clip=0.5), "target_clip"),
+    (dict(albedo_logit_bound=-1.0), "albedo_logit_bound"),
     # wrong kinds (a --set or config-file value): a ValueError naming the field, never a TypeError
     (dict(lr="abc"), "lr must be a finite number"), (dict(k=[16]), "k must be an integer"),
     (dict(betas=5), "betas"), (dict(categories="chair"), "categories"), (dict(prompt=3), "prompt"),
@@ -297,3 +298,11 @@ def test_tensorboard_true_without_the_package_is_one_clear_error(tmp_path):
     with pytest.raises(ValueError, match="tensorboard package is not installed"):
         train_detailizer(tiny(steps=1, out_dir=str(tmp_path), tensorboard=True), prior(), shapes=SHAPES,
                          progress=False)
+
+
+def test_albedo_logit_bound_enters_the_loss_and_the_log():
+    _, hist = train_detailizer(tiny(steps=2, stage1_fraction=0.5, albedo_logit_bound=0.5), prior(), shapes=SHAPES,
+                               progress=False)
+    assert all(h["albedo_bound"] > 0 for h in hist)  # an untrained albedo has logits beyond +-0.5
+    _, off = train_detailizer(tiny(steps=2, stage1_fraction=0.5), prior(), shapes=SHAPES, progress=False)
+    assert "albedo_bound" not in off[0]
