@@ -51,7 +51,7 @@ class TrainConfig:
     # renders cannot see: a per-voxel speckle 2.6-16x the truth's fine-band energy (data/README.md, "Detailizers")
     pos_grid_lr: float = 0.1  # Adam lr of those planes (no weight decay): a grid needs a far larger lr than weights
     pos_grid_lr_end: float = 1.0  # the planes' lr at the last step / pos_grid_lr, linear over stage 2 (1 = constant).
-    # Experiment for longer runs: at 1600 steps and a constant lr the planes grew 2-voxel stripes (data/README.md)
+    # Experiment: 0.1 did not stop the 1600-step stripes, which are saturated albedo (data/README.md "Albedo saturation")
     coord_features: int = 6  # DEPARTURE: sin/cos features of the fine-voxel coordinates (6 periods per axis) mixed
     # in after the last upsampling (CoordConv); alone they do not break the symmetry (flat teal), with pos_grid they help
     density_activation: str = "sigmoid"  # DEPARTURE: v_d = density_scale * sigmoid(G_d + bias) * v_m, bounded. The
