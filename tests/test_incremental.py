@@ -104,3 +104,16 @@ def test_bad_input_is_a_clear_error(recipe):
         inc.detailize(np.ones((4, 4, 5), bool))
     with pytest.raises(ValueError, match="empty|occupied"):
         inc.detailize(np.zeros((8, 8, 8), bool))
+
+
+def test_bf16_kernels_agree_with_the_whole_bf16_forward(recipe):
+    """The bf16 path (channels_last coarse activations, sliced and written back) on a few edits (emulated on a CPU
+    without native bf16: slower, same maths)."""
+    inc = IncrementalDetailizer(recipe, fast=True)
+    inc.detailize(office_chair(12))
+    for v in edits(12, 4, seed=3):
+        d, a = inc.detailize(v)
+        d_ref, a_ref = recipe.detailize(v, fast=True)
+        assert inc.last_path == recipe.last_path
+        np.testing.assert_allclose(d, d_ref, rtol=1e-2, atol=0.5)  # bf16 rounding of the logits (density up to 50)
+        np.testing.assert_allclose(a, a_ref, rtol=1e-2, atol=1e-2)

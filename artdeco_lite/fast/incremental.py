@@ -53,7 +53,7 @@ class IncrementalDetailizer:
     ``model.detailize(voxels)`` (sparse fine layers) to float rounding.
 
     Attributes (informational, per the last call): ``last_update`` ("full", "edit" or "unchanged"),
-    ``last_changed`` (coarse voxels that changed), ``last_regions`` (the coarse boxes whose fine outputs were
+    ``last_changed`` (coarse voxels that changed; after a full run, the occupied ones), ``last_regions`` (the coarse boxes whose fine outputs were
     recomputed: the changes grown by the receptive field, :func:`change_boxes`), ``last_share`` (their fraction of
     the fine grid), ``last_path`` (the kernels, as ``Detailizer.last_path``).
     Not thread-safe (it keeps state); one per editor.
@@ -119,7 +119,7 @@ class IncrementalDetailizer:
         n = int(changed.sum())
         self.last_changed = n
         if n == 0:
-            self.last_update, self.last_regions = "unchanged", []
+            self.last_update, self.last_regions, self.last_share = "unchanged", [], 0.0
             return
         k, dtype, rf = v.shape[-1], self._dtype(), self.model.receptive_field()
         boxes = change_boxes(changed.cpu().numpy(), rf)
