@@ -16,13 +16,16 @@ import torch
 from .losses import SDS_FORMS, WEIGHTINGS
 from .voxels import DILATE_MODES
 
-__all__ = ["TrainConfig", "MASK_TARGETS", "PRESETS_DIR", "preset_names", "load_config"]
+__all__ = ["TrainConfig", "MASK_TARGETS", "PRESETS_DIR", "preset_names", "load_config", "ADDED_WHEN_OFF"]
 
 MASK_TARGETS = ("coarse", "structure_mask")
 # field types _check_types enforces where the default's type does not say it (defaults of None)
 _KINDS = {"num_threads": int, "bf16": bool, "out_dir": str, "categories": tuple, "betas": tuple, "tensorboard": bool,
           "t_fixed": tuple}
 _OPTIONAL = ("num_threads", "bf16", "out_dir", "categories", "tensorboard", "t_fixed")  # None allowed
+# Experiment fields added after runs that are shipped: at these values (None: not read while the others are off)
+# a run is the same as before the field existed, so a config that does not record them was trained with them "off"
+ADDED_WHEN_OFF = {"pos_grid_lr_end": 1.0, "target_clip": 0.0, "albedo_logit_bound": 0.0, "albedo_bound_weight": None}
 DENSITY_ACTIVATIONS = ("softplus", "sigmoid")
 POS_GRID_MODES = ("full", "triplane")
 
