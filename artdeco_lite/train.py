@@ -122,7 +122,7 @@ def detailizer_config(cfg: TrainConfig) -> DetailizerConfig:
 
 def plane_lr(cfg: TrainConfig, step: int) -> float:
     """The position planes' lr at ``step``: ``pos_grid_lr`` through stage 1, then linear to
-    ``pos_grid_lr * pos_grid_lr_end`` at the last step (a DEPARTURE for long runs; 1 = constant)."""
+    ``pos_grid_lr * pos_grid_lr_end`` at the last step (an experiment; the default 1 = constant, as shipped)."""
     last = max(cfg.steps - 1, cfg.stage1_steps)
     return cfg.pos_grid_lr * Ramp(cfg.stage1_steps, 1.0, cfg.pos_grid_lr_end, last)(step)
 
