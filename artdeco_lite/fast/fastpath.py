@@ -41,7 +41,7 @@ from ..voxels import dilate_t, downsample_max_t
 
 __all__ = ["BF16_PATH", "FP32_PATH", "bf16_disabled", "bf16_is_fast", "choose_path", "describe", "measured_peak",
            "crop_box", "SparsePlan", "sparse_plan", "sparse_forward", "SPARSE_MIN_WIDTH", "SPARSE_MAX_FILL", "FastOutput",
-           "run_detailizer"]
+           "wanted_outputs", "plan_on", "paste_heads", "run_detailizer"]
 
 BF16_PATH = "bf16+channels_last"
 FP32_PATH = "fp32"
@@ -197,6 +197,32 @@ class FastOutput(NamedTuple):
     sparse: bool  # whether the fine layers ran only where the mask's outputs depend on them
 
 
+def wanted_outputs(m: torch.Tensor) -> torch.Tensor:
+    """The fine voxels the sparse path computes: (1, 1, X, Y, Z) mask -> (X, Y, Z) bool, the mask and one fine voxel
+    around it. The renderer interpolates trilinearly, so a sample at the mask's edge reads the albedo of its
+    neighbours outside; 0 there would darken every edge."""
+    return dilate_t((m > 0).float())[0, 0] > 0
+
+
+def plan_on(need: torch.Tensor, device) -> SparsePlan:
+    """:func:`sparse_plan` of ``need`` (X, Y, Z) bool, built on the CPU and moved to ``device``."""
+    return SparsePlan(*(t.to(device) for t in sparse_plan(need.cpu())))
+
+
+def paste_heads(model, density: torch.Tensor, albedo: torch.Tensor, plan: SparsePlan, d: torch.Tensor,
+                a: torch.Tensor, v_in: torch.Tensor, m_in: torch.Tensor, offset) -> None:
+    """The heads (``Detailizer.activate``) at the plan's outputs, written into the whole-grid fields in place.
+
+    ``density`` (1, 1, K, K, K), ``albedo`` (1, C, K, K, K); ``d`` (N, 1), ``a`` (N, C) pre-activation outputs at
+    ``plan.out`` (crop-local fine indices); ``v_in`` (1, 1, a, b, c) / ``m_in`` the crop's occupancy and mask;
+    ``offset`` the crop's corner in fine voxels. v_d = G_d(v) * v_m: zero outside the mask."""
+    p = tuple((plan.out + plan.out.new_tensor(offset)).T)  # absolute fine indices
+    inside = v_in[0, 0][tuple((plan.out // model.config.factor).T)].float()[None, None]  # (1, 1, N): coarse occupied
+    dens, alb = model.activate(d.T[None], a.T[None], p, inside)  # (1, C, N)
+    density[0, 0][p] = dens[0, 0] * m_in[0, 0][tuple(plan.out.T)]
+    albedo[0].permute(1, 2, 3, 0)[p] = alb[0].T
+
+
 def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool = True,
                    sparse: bool | None = None) -> FastOutput:
     """Inference forward of a :class:`~artdeco_lite.networks.Detailizer` on one grid.
@@ -240,19 +266,11 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
     if auto and crop and on_cpu and not sparse:  # narrower nets: sparse where the mask fills little of the crop
         sparse = float(m_in.mean()) < SPARSE_MAX_FILL
     if sparse:
-        # the wanted outputs: the mask and one fine voxel around it. The renderer interpolates trilinearly, so a
-        # sample at the mask's edge reads the albedo of its neighbours outside; 0 there would darken every edge
-        need = dilate_t((m_in > 0).float())[0, 0] > 0
-        plan = SparsePlan(*(t.to(v.device) for t in sparse_plan(need.cpu())))  # indices: CPU-built
+        plan = plan_on(wanted_outputs(m_in), v.device)
         dtype = torch.bfloat16 if path == BF16_PATH else torch.float32
         offset = (f * x0, f * y0, f * z0)
         d, a = [sparse_forward(net, v_in, plan, dtype, offset=offset) for net in (model.G_d, model.G_a)]
-        p = tuple((plan.out + plan.out.new_tensor(offset)).T)
-        c = plan.out // f  # the points' coarse voxels (crop-local)
-        inside = v_in[0, 0][tuple(c.T)].float()[None, None]  # (1, 1, N)
-        dens, alb = model.activate(d.T[None], a.T[None], p, inside)  # the heads at N points: (1, C, N)
-        density[0, 0][p] = dens[0, 0] * m_in[0, 0][tuple(plan.out.T)]  # v_d = G_d(v) * v_m: zero outside the mask
-        albedo[0].permute(1, 2, 3, 0)[p] = alb[0].T
+        paste_heads(model, density, albedo, plan, d, a, v_in, m_in, offset)
         if model.config.solid_interior:  # a dense floor, inside the upsampled coarse shape only (so in the mask)
             density[window] = torch.maximum(density[window], model.solid_interior(v_in))
         return FastOutput(density, albedo, path, used, sparse)

@@ -26,9 +26,9 @@ import torch
 import torch.nn.functional as F
 
 from ..networks import COARSE_DILATIONS
-from ..voxels import MAX_K, check_grid_size, dilate_t, validate_voxels
-from .fastpath import BF16_PATH, FP32_PATH, choose_path
-from .sparse_cnn import as_kernel_input, coarse_layer, fine_forward, sparse_plan
+from ..voxels import MAX_K, check_grid_size, validate_voxels
+from .fastpath import BF16_PATH, FP32_PATH, choose_path, paste_heads, plan_on, wanted_outputs
+from .sparse_cnn import as_kernel_input, coarse_features, coarse_layer, fine_forward
 
 __all__ = ["IncrementalDetailizer", "change_boxes"]
 
@@ -100,13 +100,7 @@ class IncrementalDetailizer:
 
     def _full(self, v: torch.Tensor, path: str) -> None:
         dtype = torch.bfloat16 if path == BF16_PATH else torch.float32
-        self._hs = []
-        for net in (self.model.G_d, self.model.G_a):
-            h, layers = as_kernel_input(v, dtype), []
-            for i in range(len(COARSE_DILATIONS)):
-                h = coarse_layer(net, i, h, dtype)
-                layers.append(h)
-            self._hs.append(layers)
+        self._hs = [coarse_features(net, v, dtype, keep=True) for net in (self.model.G_d, self.model.G_a)]
         k, f = v.shape[-1], self.model.config.factor
         self._density = v.new_zeros((1, 1) + (f * k,) * 3)
         self._albedo = v.new_zeros((1, self.model.config.albedo_channels) + (f * k,) * 3)
@@ -155,21 +149,15 @@ class IncrementalDetailizer:
             inner[sl] = True
         self.last_regions = list(regions)
         self.last_share = float(inner.sum()) / (f * k) ** 3
-        # wanted outputs, as run_detailizer: the mask and one fine voxel around it (the renderer's trilinear reads)
-        need = (dilate_t((m_sub > 0).float())[0, 0] > 0) & inner
+        need = wanted_outputs(m_sub) & inner  # as run_detailizer, within the recomputed boxes
         for r in regions:
             self._density[_window(r, f)] = 0
             self._albedo[_window(r, f)] = 0
         if need.any():
-            plan = sparse_plan(need.cpu())
-            plan = type(plan)(*(t.to(v.device) for t in plan))
+            plan = plan_on(need, v.device)
             d, a = [fine_forward(net, layers[-1][_window(sub)], plan, dtype, offset=offset)
                     for net, layers in zip((model.G_d, model.G_a), self._hs)]
-            p = tuple((plan.out + plan.out.new_tensor(offset)).T)
-            inside = v_sub[0, 0][tuple((plan.out // f).T)].float()[None, None]
-            dens, alb = model.activate(d.T[None], a.T[None], p, inside)
-            self._density[0, 0][p] = dens[0, 0] * m_sub[0, 0][tuple(plan.out.T)]
-            self._albedo[0].permute(1, 2, 3, 0)[p] = alb[0].T
+            paste_heads(model, self._density, self._albedo, plan, d, a, v_sub, m_sub, offset)
         if model.config.solid_interior:  # the dense floor (an erosion by 2 fine voxels: exact inside the margin)
             floor = model.solid_interior(v_sub)
             for r, sl in zip(regions, local):

@@ -27,7 +27,8 @@ import torch.nn.functional as F
 from ..networks import fourier_features_at
 from ..voxels import dilate_t
 
-__all__ = ["SparsePlan", "sparse_plan", "sparse_forward", "coarse_layer", "fine_forward", "layer_macs"]
+__all__ = ["SparsePlan", "sparse_plan", "sparse_forward", "as_kernel_input", "coarse_features", "coarse_layer", "fine_forward",
+           "layer_macs"]
 
 _TAPS2 = torch.tensor([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)])  # {0,1}^3, x outermost
 _TAPS3 = torch.tensor([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)])  # 3^3 offsets
@@ -193,12 +194,20 @@ def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype, l
         ``lap``: optional callable, called with the layer index (0..8) after each layer (for per-layer timing).
         ``offset``: fine-voxel index of the crop's corner in the whole grid (the coordinate features are absolute).
     """
+    return fine_forward(net, coarse_features(net, v, dtype, lap)[-1], plan, dtype, lap, offset)
+
+
+def coarse_features(net, v: torch.Tensor, dtype: torch.dtype, lap=None, keep: bool = False) -> list:
+    """The five coarse convs (dilations 1,2,2,1,1) on ``v`` (1, 1, a, b, c): [layer 4's output (1, 8w, a, b, c)], or
+    with ``keep`` all five outputs (the incremental editor caches them). ``lap`` as in :func:`sparse_forward`."""
     lap = lap or (lambda i: None)
-    h = as_kernel_input(v, dtype)
-    for i in range(5):  # the coarse convs (dilations 1,2,2,1,1)
+    h, kept = as_kernel_input(v, dtype), []
+    for i in range(5):
         h = coarse_layer(net, i, h, dtype)
+        if keep:
+            kept.append(h)
         lap(i)
-    return fine_forward(net, h, plan, dtype, lap, offset)
+    return kept if keep else [h]
 
 
 def as_kernel_input(v: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
