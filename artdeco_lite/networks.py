@@ -37,6 +37,7 @@ __all__ = ["UpsampleCNN", "DetailizerConfig", "DetailizerOutput", "Detailizer", 
 
 COARSE_DILATIONS = (1, 2, 2, 1, 1)  # official DECORGAN encoder dilations
 COARSE_WIDTHS = (1, 2, 4, 4, 8)  # multiples of w for the five coarse convs (64,128,256,256,512 at w=64)
+PLANES = {"triplane": 3, "sides": 2}  # position planes per pos_grid_mode ("full" is one K^3 grid)
 
 
 class UpsampleCNN(nn.Module):
@@ -186,7 +187,8 @@ class DetailizerConfig:
     solid_interior: int = 0  # DEPARTURE (issue 11): fine voxels deeper than this inside the upsampled coarse shape get
     # density >= density_scale (sigmoid) / 50 (softplus); renders never see them, so nothing else pins them (0 = off)
     pos_grid: int = 0  # DEPARTURE (issue 11): side K of learned world-space logit grids added to G_d / G_a (0 = off)
-    pos_grid_mode: str = "full"  # "full": K^3 grids; "triplane": sum of xy, xz, yz planes (K^2 each, generalises more)
+    pos_grid_mode: str = "full"  # "full": K^3 grids; "triplane": sum of xy, xz, yz planes (K^2 each, generalises more);
+    # "sides": the two vertical planes xz + yz only (an xy plane is constant along z: it paints vertical streaks)
     pos_grid_cell: int = 1  # DEPARTURE (issue 11): texel size of those grids in fine voxels; c > 1 stores (K/c)-sided
     # grids, upsampled (bi/trilinear, periodic) to K: no detail finer than c voxels, i.e. no per-voxel speckle
     leaky_slope: float = 0.02  # LeakyReLU negative slope (official: 0.02)
@@ -224,7 +226,7 @@ class Detailizer(nn.Module):
         self.G_a = UpsampleCNN(1, config.albedo_channels, config.width, config.leaky_slope, config.coord_features)
         if config.pos_grid:  # learned positional embedding of the fine voxels (zero init: starts as the plain CNN)
             g = int(config.pos_grid) // int(config.pos_grid_cell)  # stored texels; _pos upsamples them to pos_grid
-            shape = (3, g, g) if config.pos_grid_mode == "triplane" else (g, g, g)
+            shape = (g, g, g) if config.pos_grid_mode == "full" else (PLANES[config.pos_grid_mode], g, g)
             self.pos_density = nn.Parameter(torch.zeros(1, 1, *shape))
             self.pos_albedo = nn.Parameter(torch.zeros(1, config.albedo_channels, *shape))
         self.metadata: dict = {}
@@ -281,29 +283,32 @@ class Detailizer(nn.Module):
         return full * inner
 
     def _pos(self, p: torch.Tensor, idx) -> torch.Tensor:
-        """The position grid ``p`` (1, C, G, G, G) or triplane (1, C, 3, G, G) read at ``idx`` = (ix, iy, iz), long
+        """The position grid ``p`` (1, C, G, G, G) or planes (1, C, P, G, G) (P = 3 or 2) read at ``idx`` = (ix, iy, iz), long
         index tensors in [0, G) that broadcast against each other: (X, 1, 1), (1, Y, 1), (1, 1, Z) for a grid
         -> (1, C, X, Y, Z), or three aligned (N,) vectors for N points -> (1, C, N) (the sparse path).
         Callers wrap indices modulo G: grids larger than G (k = 32 at pos_grid 64) tile the planes periodically."""
         ix, iy, iz = idx
         p = self._texels_to_voxels(p)
-        if self.config.pos_grid_mode != "triplane":
+        mode = self.config.pos_grid_mode
+        if mode == "full":
             return p[:, :, ix, iy, iz]
+        if mode == "sides":  # planes: 0 = (x, z), 1 = (y, z), summed
+            return p[:, :, 0][:, :, ix, iz] + p[:, :, 1][:, :, iy, iz]
         # planes: 0 = (x, y), 1 = (x, z), 2 = (y, z), summed (a triplane, as in EG3D)
         return p[:, :, 0][:, :, ix, iy] + p[:, :, 1][:, :, ix, iz] + p[:, :, 2][:, :, iy, iz]
 
     def _texels_to_voxels(self, p: torch.Tensor) -> torch.Tensor:
-        """Stored grid (1, C, [3,] G/c, G/c[, G/c]) -> (1, C, [3,] G, G[, G]): periodic linear upsampling by the
+        """Stored grid (1, C, [P,] G/c, G/c[, G/c]) -> (1, C, [P,] G, G[, G]): periodic linear upsampling by the
         texel size c = ``pos_grid_cell`` (pad one texel by wrapping, interpolate, crop); c = 1 returns ``p``."""
         c = int(self.config.pos_grid_cell)
         if c == 1:
             return p
-        planes = self.config.pos_grid_mode == "triplane"
-        q = p.flatten(1, 2) if planes else p  # (1, C*3, g, g) or (1, C, g, g, g)
+        planes = self.config.pos_grid_mode != "full"
+        q = p.flatten(1, 2) if planes else p  # (1, C*P, g, g) or (1, C, g, g, g)
         q = F.pad(q, (1,) * (2 * (q.dim() - 2)), mode="circular")
         q = F.interpolate(q, scale_factor=c, mode="bilinear" if planes else "trilinear", align_corners=False)
         q = q[(..., *[slice(c, -c)] * (q.dim() - 2))]
-        return q.unflatten(1, (p.shape[1], 3)) if planes else q
+        return q.unflatten(1, (p.shape[1], p.shape[2])) if planes else q
 
     def forward(self, v: torch.Tensor) -> DetailizerOutput:
         """v: (B, 1, k, k, k) float occupancy in {0, 1} -> DetailizerOutput (density, albedo, mask) at K = 4k."""

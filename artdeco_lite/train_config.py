@@ -27,7 +27,7 @@ _OPTIONAL = ("num_threads", "bf16", "out_dir", "categories", "tensorboard", "t_f
 # a run is the same as before the field existed, so a config that does not record them was trained with them "off"
 ADDED_WHEN_OFF = {"pos_grid_lr_end": 1.0, "target_clip": 0.0, "albedo_logit_bound": 0.0, "albedo_bound_weight": None}
 DENSITY_ACTIVATIONS = ("softplus", "sigmoid")
-POS_GRID_MODES = ("full", "triplane")
+POS_GRID_MODES = ("full", "triplane", "sides")
 
 
 @dataclass
@@ -48,7 +48,7 @@ class TrainConfig:
     # CNN at step 0), side = K; they give the networks one shared texture phase, like the per-shape grid of the
     # baseline but shared by all shapes (0 = off = paper). Larger grids (k = 32) tile them periodically
     pos_grid_mode: str = "triplane"  # "triplane": three K^2 planes summed (generalises to unseen shapes better than
-    # "full", a K^3 grid: 0.72 vs 0.65 of the truth's texture on unseen cakes)
+    # "full", a K^3 grid: 0.72 vs 0.65 of the truth's texture on unseen cakes); "sides": the xz and yz planes only (experiment)
     pos_grid_cell: int = 2  # DEPARTURE: texels of those planes are 2 fine voxels wide (32^2 planes, bilinearly
     # upsampled to 64^2). With 1-voxel texels (1) the planes random-walk in the 1-2 voxel band, which the prior's 32 px
     # renders cannot see: a per-voxel speckle 2.6-16x the truth's fine-band energy (data/README.md, "Detailizers")

@@ -179,7 +179,7 @@ def test_one_detailizer_shared_by_two_threads_returns_each_thread_its_own_shape(
         assert len(got) == 15 and not wrong, f"{name}: calls {wrong} of 15 differ from the single-thread result"
 
 
-@pytest.mark.parametrize("mode,cell", [("triplane", 1), ("full", 1), ("triplane", 2), ("full", 4)])
+@pytest.mark.parametrize("mode,cell", [("triplane", 1), ("full", 1), ("triplane", 2), ("full", 4), ("sides", 2)])
 def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(mode, cell):
     """The issue-11 heads (position planes, coordinate features, bounded density, solid interior, shell bias) use
     absolute fine-voxel coordinates: the crop passes its offset, so cropped == whole grid inside the mask, and a

@@ -153,29 +153,32 @@ def test_gradient_reaches_both_networks():
             assert p.grad is not None and p.grad.abs().sum() > 0, name
 
 
-@pytest.mark.parametrize("mode", ["triplane", "full"])
+@pytest.mark.parametrize("mode", ["triplane", "full", "sides"])
 def test_position_texels_upsample_periodically_and_smoothly(mode):
     """pos_grid_cell = c stores (G/c)-sided grids and reads them linearly upsampled to G (issue 11: no detail finer
     than c voxels). Constant texels give a constant field; the field is periodic with period G (the grids tile
     space); neighbouring voxels differ by at most 1/c of the largest texel step; c = 1 reads the texels as they are."""
     torch.manual_seed(0)
     m = Detailizer(width=2, pos_grid=16, pos_grid_mode=mode, pos_grid_cell=2)
-    shape = (1, 3, 3, 8, 8) if mode == "triplane" else (1, 3, 8, 8, 8)
+    planes = {"triplane": 3, "sides": 2}.get(mode)
+    shape = (1, 3, planes, 8, 8) if planes else (1, 3, 8, 8, 8)
     assert tuple(m.pos_albedo.shape) == shape
     a = torch.arange(32) % 16  # two periods, wrapped as Detailizer.heads wraps them
     idx = (a[:, None, None], a[None, :, None], a[None, None, :])  # broadcast to the grid
     with torch.no_grad():
         m.pos_albedo.fill_(0.7)
-        np.testing.assert_allclose(m._pos(m.pos_albedo, idx).numpy(), 0.7 * (3 if mode == "triplane" else 1), rtol=1e-6)
+        np.testing.assert_allclose(m._pos(m.pos_albedo, idx).numpy(), 0.7 * (planes or 1), rtol=1e-6)
         m.pos_albedo.normal_()
         f = m._pos(m.pos_albedo, idx)
         assert f.shape == (1, 3, 32, 32, 32)
         assert torch.equal(f[:, :, :16], f[:, :, 16:]) and torch.equal(f[..., :16], f[..., 16:])
         p = m.pos_albedo
-        step = max((p - p.roll(1, d)).abs().max() for d in range(-1, -3 if mode == "triplane" else -4, -1))
-        terms = 2 if mode == "triplane" else 1  # planes that vary along one axis: (x,z) and (y,z) along z
+        step = max((p - p.roll(1, d)).abs().max() for d in range(-1, -3 if planes else -4, -1))
+        terms = 2 if planes else 1  # planes that vary along one axis: (x,z) and (y,z) along z
         diff = (f - f.roll(1, -1)).abs().max()
         assert 0 < diff <= terms * step / 2 + 1e-5  # linear interpolation: a texel step spread over c = 2 voxels
+    if mode == "sides":  # no xy plane: the field varies along z at every (x, y), so no column is constant along z
+        assert (f - f.roll(1, -1)).abs().amax(-1).min() > 0
     m1 = Detailizer(width=2, pos_grid=16, pos_grid_mode=mode, pos_grid_cell=1)
     with torch.no_grad():
         m1.pos_albedo.normal_()
