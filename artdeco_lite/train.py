@@ -77,7 +77,8 @@ def render_losses(density, albedo, occupancy, target, guidance: Guidance, cond, 
         m_hat = render_coarse_opacity(target, cams, H, W, n_samples=cfg.n_samples)
     t_min, t_max = sched.t_range(step) if cfg.t_fixed is None else tuple(cfg.t_fixed)
     lam = cfg.lambda_reg_scale * sched.lambda_reg(step)  # scale: the lambda_reg ablation (Table 2)
-    sds = sds_loss(cfg.sds_form, guidance, out.rgb, cond, cams.c2w.to(out.rgb.device), t_range=(t_min, t_max),
+    form = cfg.stage1_sds_form if cfg.stage1_sds_form and sched.stage(step) == 1 else cfg.sds_form
+    sds = sds_loss(form, guidance, out.rgb, cond, cams.c2w.to(out.rgb.device), t_range=(t_min, t_max),
                    guidance_scale=cfg.guidance_scale, generator=gen, weighting=cfg.weighting,
                    recon_std_rescale=cfg.recon_std_rescale, ism_interval=cfg.ism_interval,
                    ism_inversion_steps=cfg.ism_inversion_steps, target_clip=cfg.target_clip)

@@ -21,11 +21,12 @@ __all__ = ["TrainConfig", "MASK_TARGETS", "PRESETS_DIR", "preset_names", "load_c
 MASK_TARGETS = ("coarse", "structure_mask")
 # field types _check_types enforces where the default's type does not say it (defaults of None)
 _KINDS = {"num_threads": int, "bf16": bool, "out_dir": str, "categories": tuple, "betas": tuple, "tensorboard": bool,
-          "t_fixed": tuple}
-_OPTIONAL = ("num_threads", "bf16", "out_dir", "categories", "tensorboard", "t_fixed")  # None allowed
+          "t_fixed": tuple, "stage1_sds_form": str}
+_OPTIONAL = ("num_threads", "bf16", "out_dir", "categories", "tensorboard", "t_fixed", "stage1_sds_form")  # None allowed
 # Experiment fields added after runs that are shipped: at these values (None: not read while the others are off)
 # a run is the same as before the field existed, so a config that does not record them was trained with them "off"
-ADDED_WHEN_OFF = {"pos_grid_lr_end": 1.0, "target_clip": 0.0, "albedo_logit_bound": 0.0, "albedo_bound_weight": None}
+ADDED_WHEN_OFF = {"pos_grid_lr_end": 1.0, "target_clip": 0.0, "albedo_logit_bound": 0.0, "albedo_bound_weight": None,
+                  "stage1_sds_form": None}
 DENSITY_ACTIVATIONS = ("softplus", "sigmoid")
 POS_GRID_MODES = ("full", "triplane", "sides")
 
@@ -88,6 +89,9 @@ class TrainConfig:
     # re-draws the texture at a random phase and the network learns the mean colour (wood 0.32, brick 0.52 of the
     # truth's texture); ISM sharpens the texture the render already has (2.3 and 4.7; brick's courses at the
     # truth's scale, data/README.md "Detailizers"). "eps" = classic SDS
+    stage1_sds_form: str | None = None  # experiment (issue 11): the SDS form of stage 1 only (None = sds_form). "x0"
+    # draws the prior's texture on the one simple shape from a flat start, where ISM only sharpens pixel noise
+    # (the ladder, data/README.md); stage 2 then keeps and sharpens that phase with ISM
     ism_interval: float = 0.08  # ISM only: s = t - 0.08 T (LucidDreamer delta_t = 80 of 1000)
     ism_inversion_steps: int = 2  # ISM only: unconditional DDIM steps from the render to x_s (LucidDreamer: <= 5)
     weighting: str = "sds"  # w(t) of the eps form: "sds", "uniform", "fantasia3d", "sigma_over_alpha"
@@ -150,6 +154,8 @@ class TrainConfig:
             bad("betas", "must be two numbers in [0, 1)")
         if not self.guidance_scale >= 0:
             bad("guidance_scale", "must be >= 0")
+        if self.stage1_sds_form is not None and self.stage1_sds_form not in SDS_FORMS:
+            bad("stage1_sds_form", f"must be one of {SDS_FORMS} or None (= sds_form)")
         for name, allowed in (("sds_form", SDS_FORMS), ("weighting", WEIGHTINGS), ("mask_target", MASK_TARGETS),
                               ("mask_dilate", DILATE_MODES), ("density_activation", DENSITY_ACTIVATIONS),
                               ("pos_grid_mode", POS_GRID_MODES)):

@@ -181,7 +181,7 @@ def test_per_shape_baseline():
     (dict(ism_interval=0.0), "ism_interval"), (dict(ism_inversion_steps=0), "ism_interval"),
     (dict(mask_outside_weight=-1.0), "mask_outside_weight"), (dict(shell_bias=-1.0), "shell_bias"),
     (dict(pos_grid_lr_end=1.5), "pos_grid_lr_end"), (dict(target_clip=0.5), "target_clip"),
-    (dict(albedo_logit_bound=-1.0), "albedo_logit_bound"),
+    (dict(albedo_logit_bound=-1.0), "albedo_logit_bound"), (dict(stage1_sds_form="v"), "stage1_sds_form"),
     # wrong kinds (a --set or config-file value): a ValueError naming the field, never a TypeError
     (dict(lr="abc"), "lr must be a finite number"), (dict(k=[16]), "k must be an integer"),
     (dict(betas=5), "betas"), (dict(categories="chair"), "categories"), (dict(prompt=3), "prompt"),
@@ -306,3 +306,16 @@ def test_albedo_logit_bound_enters_the_loss_and_the_log():
     assert all(h["albedo_bound"] > 0 for h in hist)  # an untrained albedo has logits beyond +-0.5
     _, off = train_detailizer(tiny(steps=2, stage1_fraction=0.5), prior(), shapes=SHAPES, progress=False)
     assert "albedo_bound" not in off[0]
+
+
+def test_stage1_sds_form_applies_to_stage_1_only(monkeypatch):
+    import artdeco_lite.train as train_mod
+
+    forms = []
+    real = train_mod.sds_loss
+    monkeypatch.setattr(train_mod, "sds_loss", lambda form, *a, **kw: forms.append(form) or real(form, *a, **kw))
+    train_detailizer(tiny(steps=4, stage1_fraction=0.5, stage1_sds_form="x0"), prior(), shapes=SHAPES, progress=False)
+    assert forms == ["x0", "x0", "ism", "ism"]  # stage 1 (steps 0, 1), then the default ISM
+    forms.clear()
+    train_detailizer(tiny(steps=4, stage1_fraction=0.5), prior(), shapes=SHAPES, progress=False)
+    assert forms == ["ism"] * 4  # None: sds_form throughout
