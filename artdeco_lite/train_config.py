@@ -49,7 +49,9 @@ class TrainConfig:
     # CNN at step 0), side = K; they give the networks one shared texture phase, like the per-shape grid of the
     # baseline but shared by all shapes (0 = off = paper). Larger grids (k = 32) tile them periodically
     pos_grid_mode: str = "triplane"  # "triplane": three K^2 planes summed (generalises to unseen shapes better than
-    # "full", a K^3 grid: 0.72 vs 0.65 of the truth's texture on unseen cakes); "sides": the xz and yz planes only (experiment)
+    # "full", a K^3 grid: 0.72 vs 0.65 of the truth's texture on unseen cakes); "sides": the xz and yz planes only
+    # (experiment: the chair's vertical stripes fade, but its texture falls 1.57 -> 0.57 with no grain, and the
+    # cake's lattice stays; data/README.md "Vertical streaks")
     pos_grid_cell: int = 2  # DEPARTURE: texels of those planes are 2 fine voxels wide (32^2 planes, bilinearly
     # upsampled to 64^2). With 1-voxel texels (1) the planes random-walk in the 1-2 voxel band, which the prior's 32 px
     # renders cannot see: a per-voxel speckle 2.6-16x the truth's fine-band energy (data/README.md, "Detailizers")
@@ -91,7 +93,8 @@ class TrainConfig:
     # truth's scale, data/README.md "Detailizers"). "eps" = classic SDS
     stage1_sds_form: str | None = None  # experiment (issue 11): the SDS form of stage 1 only (None = sds_form). "x0"
     # draws the prior's texture on the one simple shape from a flat start, where ISM only sharpens pixel noise
-    # (the ladder, data/README.md); stage 2 then keeps and sharpens that phase with ISM
+    # (the ladder, data/README.md); stage 2 then keeps and sharpens that phase with ISM. Measured on 4 detailizers:
+    # no style or carving target moves reliably (data/README.md "Vertical streaks ... the x0 form in stage 1")
     ism_interval: float = 0.08  # ISM only: s = t - 0.08 T (LucidDreamer delta_t = 80 of 1000)
     ism_inversion_steps: int = 2  # ISM only: unconditional DDIM steps from the render to x_s (LucidDreamer: <= 5)
     weighting: str = "sds"  # w(t) of the eps form: "sds", "uniform", "fantasia3d", "sigma_over_alpha"

@@ -2,10 +2,10 @@
 (data/README.md, "Vertical streaks and the xy plane"; issue 11).
 
     python scripts/plane_ablation.py chair_wooden cake_striped          # plane 0 = (x, y), ~2 min per detailizer
-    python scripts/plane_ablation.py outputs/x/cake.pt --plane 1 --out-dir outputs/plane_ablation
+    python scripts/plane_ablation.py outputs/x/cake.pt --plane 1 2 --out-dir outputs/plane_ablation
 
-Plane ``P`` of the triplane albedo (0 = (x, y), 1 = (x, z), 2 = (y, z); ``Detailizer._pos``) is replaced by its
-per-channel mean, so its colour offset stays and its pattern goes. An (x, y) texel is constant along z: whatever that
+Each plane named by ``--plane`` of the triplane albedo (0 = (x, y), 1 = (x, z), 2 = (y, z); ``Detailizer._pos``) is
+replaced by its per-channel mean, so its colour offset stays and its pattern goes. An (x, y) texel is constant along z: whatever that
 plane holds is painted down every wall as vertical streaks. Prints the evaluation of ``train_detailizers.evaluate``
 (10 unseen test shapes) before and after; the flattened checkpoints go to ``--out-dir`` (for
 ``scripts/recipe_search.py --compare``).
@@ -27,16 +27,17 @@ from train_detailizers import evaluate  # noqa: E402
 KEYS = ("strict_iou", "style", "texture", "scale", "carved", "speckle")
 
 
-def flattened(name: str, plane: int, out_dir: Path) -> Path:
-    """Save ``name`` with albedo plane ``plane`` replaced by its mean; -> the new checkpoint's path."""
+def flattened(name: str, planes, out_dir: Path) -> Path:
+    """Save ``name`` with the albedo planes ``planes`` (ints) replaced by their means; -> the new checkpoint's path."""
     det = load_detailizer(name)
     if det.config.pos_grid_mode != "triplane":
         raise SystemExit(f"{name}: pos_grid_mode is {det.config.pos_grid_mode!r}, not 'triplane'")
     with torch.no_grad():
-        p = det.pos_albedo[:, :, plane]
-        p.copy_(p.mean(dim=(-1, -2), keepdim=True).expand_as(p))
+        for plane in planes:
+            p = det.pos_albedo[:, :, plane]
+            p.copy_(p.mean(dim=(-1, -2), keepdim=True).expand_as(p))
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{Path(name).stem}.pt"
+    path = out_dir / f"{Path(name).stem}_flat{''.join(map(str, planes))}.pt"
     det.save(path, **det.metadata)
     return path
 
@@ -44,14 +45,16 @@ def flattened(name: str, plane: int, out_dir: Path) -> Path:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("detailizers", nargs="+", help="shipped names or checkpoint files")
-    ap.add_argument("--plane", type=int, default=0, choices=(0, 1, 2), help="0 = (x, y) (default), 1 = (x, z), 2 = (y, z)")
+    ap.add_argument("--plane", type=int, nargs="+", default=[0], choices=(0, 1, 2),
+                    help="the planes to flatten: 0 = (x, y) (default), 1 = (x, z), 2 = (y, z)")
     ap.add_argument("--out-dir", type=Path, default=Path("outputs/plane_ablation"))
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     print("| detailizer | albedo plane | " + " | ".join(KEYS) + " |")
     print("|---|---|" + "---|" * len(KEYS))
     for name in args.detailizers:
-        rows = (("as trained", resolve_detailizer(name)), (f"{args.plane} flattened",
+        flat = " ".join(map(str, args.plane))
+        rows = (("as trained", resolve_detailizer(name)), (f"{flat} flattened",
                                                            flattened(name, args.plane, args.out_dir)))
         for label, path in rows:
             e = evaluate(path)
