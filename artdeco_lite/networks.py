@@ -201,6 +201,8 @@ class DetailizerConfig:
             raise ValueError(f"factor is fixed to 4 by the architecture (two x2 transposed convs); got {self.factor!r}")
         if self.mask_dilate not in DILATE_MODES:
             raise ValueError(f"mask_dilate must be one of {DILATE_MODES}; got {self.mask_dilate!r}")
+        if self.pos_grid_mode not in ("full", *PLANES):
+            raise ValueError(f"pos_grid_mode must be one of {('full', *PLANES)}; got {self.pos_grid_mode!r}")
         c = self.pos_grid_cell
         if int(c) != c or c < 1 or (self.pos_grid and self.pos_grid % c):
             raise ValueError(f"pos_grid_cell must be a positive integer dividing pos_grid ({self.pos_grid}); got {c!r}")
@@ -283,8 +285,8 @@ class Detailizer(nn.Module):
         return full * inner
 
     def _pos(self, p: torch.Tensor, idx) -> torch.Tensor:
-        """The position grid ``p`` (1, C, G, G, G) or planes (1, C, P, G, G) (P = 3 or 2) read at ``idx`` = (ix, iy, iz), long
-        index tensors in [0, G) that broadcast against each other: (X, 1, 1), (1, Y, 1), (1, 1, Z) for a grid
+        """The position grid ``p`` (1, C, G, G, G) or P planes (1, C, P, G, G) (:data:`PLANES`) read at ``idx`` =
+        (ix, iy, iz), long index tensors in [0, G) that broadcast against each other: (X, 1, 1), (1, Y, 1), (1, 1, Z) for a grid
         -> (1, C, X, Y, Z), or three aligned (N,) vectors for N points -> (1, C, N) (the sparse path).
         Callers wrap indices modulo G: grids larger than G (k = 32 at pos_grid 64) tile the planes periodically."""
         ix, iy, iz = idx

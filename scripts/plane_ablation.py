@@ -1,14 +1,14 @@
 """Which position plane carries which texture: flatten one albedo plane of a detailizer and re-evaluate it
-(data/README.md, "Vertical streaks and the xy plane"; issue 11).
+(data/README.md, "Vertical streaks and the position planes"; issue 11).
 
     python scripts/plane_ablation.py chair_wooden cake_striped          # plane 0 = (x, y), ~2 min per detailizer
     python scripts/plane_ablation.py outputs/x/cake.pt --plane 1 2 --out-dir outputs/plane_ablation
 
 Each plane named by ``--plane`` of the triplane albedo (0 = (x, y), 1 = (x, z), 2 = (y, z); ``Detailizer._pos``) is
-replaced by its per-channel mean, so its colour offset stays and its pattern goes. An (x, y) texel is constant along z: whatever that
-plane holds is painted down every wall as vertical streaks. Prints the evaluation of ``train_detailizers.evaluate``
-(10 unseen test shapes) before and after; the flattened checkpoints go to ``--out-dir`` (for
-``scripts/recipe_search.py --compare``).
+replaced by its per-channel mean, so its colour offset stays and its pattern goes. An (x, y) texel is constant along
+z: whatever that plane holds is painted down every wall as vertical streaks. Prints the evaluation of
+``train_detailizers.evaluate`` (10 unseen test shapes) before and after; the flattened checkpoints go to
+``--out-dir`` (for ``scripts/recipe_search.py --compare``).
 """
 from __future__ import annotations
 

@@ -103,6 +103,8 @@ def test_config_and_kwargs():
         DetailizerConfig(mask_dilate="big")
     with pytest.raises(ValueError, match="width"):
         DetailizerConfig(width=0)
+    with pytest.raises(ValueError, match="pos_grid_mode"):
+        DetailizerConfig(pos_grid=16, pos_grid_mode="tri")
     s = Detailizer(width=8).summary(16)
     assert "586,052" in s and "K=64" in s and "RF=9" in s
 

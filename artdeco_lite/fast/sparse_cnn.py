@@ -27,8 +27,8 @@ import torch.nn.functional as F
 from ..networks import fourier_features_at
 from ..voxels import dilate_t
 
-__all__ = ["SparsePlan", "sparse_plan", "sparse_forward", "as_kernel_input", "coarse_features", "coarse_layer", "fine_forward",
-           "layer_macs"]
+__all__ = ["SparsePlan", "sparse_plan", "sparse_forward", "as_kernel_input", "coarse_features", "coarse_layer",
+           "fine_forward", "layer_macs"]
 
 _TAPS2 = torch.tensor([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)])  # {0,1}^3, x outermost
 _TAPS3 = torch.tensor([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)])  # 3^3 offsets
