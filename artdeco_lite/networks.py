@@ -38,6 +38,7 @@ __all__ = ["UpsampleCNN", "DetailizerConfig", "DetailizerOutput", "Detailizer", 
 COARSE_DILATIONS = (1, 2, 2, 1, 1)  # official DECORGAN encoder dilations
 COARSE_WIDTHS = (1, 2, 4, 4, 8)  # multiples of w for the five coarse convs (64,128,256,256,512 at w=64)
 PLANES = {"triplane": 3, "sides": 2}  # position planes per pos_grid_mode ("full" is one K^3 grid)
+POS_GRID_MODES = ("full", *PLANES)  # the values of pos_grid_mode
 
 
 class UpsampleCNN(nn.Module):
@@ -201,8 +202,8 @@ class DetailizerConfig:
             raise ValueError(f"factor is fixed to 4 by the architecture (two x2 transposed convs); got {self.factor!r}")
         if self.mask_dilate not in DILATE_MODES:
             raise ValueError(f"mask_dilate must be one of {DILATE_MODES}; got {self.mask_dilate!r}")
-        if self.pos_grid_mode not in ("full", *PLANES):
-            raise ValueError(f"pos_grid_mode must be one of {('full', *PLANES)}; got {self.pos_grid_mode!r}")
+        if self.pos_grid_mode not in POS_GRID_MODES:
+            raise ValueError(f"pos_grid_mode must be one of {POS_GRID_MODES}; got {self.pos_grid_mode!r}")
         c = self.pos_grid_cell
         if int(c) != c or c < 1 or (self.pos_grid and self.pos_grid % c):
             raise ValueError(f"pos_grid_cell must be a positive integer dividing pos_grid ({self.pos_grid}); got {c!r}")

@@ -14,21 +14,24 @@ from pathlib import Path
 import torch
 
 from .losses import SDS_FORMS, WEIGHTINGS
+from .networks import POS_GRID_MODES
 from .voxels import DILATE_MODES
 
-__all__ = ["TrainConfig", "MASK_TARGETS", "PRESETS_DIR", "preset_names", "load_config", "ADDED_WHEN_OFF"]
+__all__ = ["TrainConfig", "MASK_TARGETS", "PRESETS_DIR", "preset_names", "load_config", "ADDED_WHEN_OFF",
+           "NOT_READ"]
 
 MASK_TARGETS = ("coarse", "structure_mask")
 # field types _check_types enforces where the default's type does not say it (defaults of None)
 _KINDS = {"num_threads": int, "bf16": bool, "out_dir": str, "categories": tuple, "betas": tuple, "tensorboard": bool,
           "t_fixed": tuple, "stage1_sds_form": str}
 _OPTIONAL = ("num_threads", "bf16", "out_dir", "categories", "tensorboard", "t_fixed", "stage1_sds_form")  # None allowed
-# Experiment fields added after runs that are shipped: at these values (None: not read while the others are off)
-# a run is the same as before the field existed, so a config that does not record them was trained with them "off"
-ADDED_WHEN_OFF = {"pos_grid_lr_end": 1.0, "target_clip": 0.0, "albedo_logit_bound": 0.0, "albedo_bound_weight": None,
-                  "stage1_sds_form": None}
+NOT_READ = "not read while the others are off"  # an ADDED_WHEN_OFF value: any value is "off"
+# Experiment fields added after runs that are shipped: at these values (NOT_READ: any value, the field is not read
+# while the others are off) a run is the same as before the field existed, so a config that does not record them
+# was trained with them "off"
+ADDED_WHEN_OFF = {"pos_grid_lr_end": 1.0, "target_clip": 0.0, "albedo_logit_bound": 0.0,
+                  "albedo_bound_weight": NOT_READ, "stage1_sds_form": None}
 DENSITY_ACTIVATIONS = ("softplus", "sigmoid")
-POS_GRID_MODES = ("full", "triplane", "sides")
 
 
 @dataclass

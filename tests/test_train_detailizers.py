@@ -78,12 +78,12 @@ RUN_FIELDS = {"prompt", "category", "categories", "seed", "out_dir"}  # set per 
 @pytest.mark.parametrize("name", api.list_detailizers())
 def test_shipped_checkpoints_were_trained_with_the_defaults(name):
     """Issue 11: `TrainConfig()` (+ the toy preset's pinned fields) is the recipe of every shipped detailizer."""
-    from artdeco_lite.train_config import ADDED_WHEN_OFF, TrainConfig, load_config
+    from artdeco_lite.train_config import ADDED_WHEN_OFF, NOT_READ, TrainConfig, load_config
 
     expected = {**asdict(TrainConfig()), **{k: v for k, v in load_config("toy").items() if not k.startswith("_")}}
     got = dict(api.detailizer_info(name)["config"])
     for k, off in ADDED_WHEN_OFF.items():  # added after the run: absent = off, which must be today's default
-        if k not in got and (off is None or expected[k] == off):
+        if k not in got and (off == NOT_READ or expected[k] == off):
             got[k] = expected[k]
     missing = object()  # a field added after the run: not trained with today's default (its recipe had no such knob)
     diff = {k: (got.get(k, "<not recorded>"), v) for k, v in expected.items()
