@@ -7,7 +7,8 @@
 Each plane named by ``--plane`` of the triplane albedo (0 = (x, y), 1 = (x, z), 2 = (y, z); ``Detailizer._pos``) is
 replaced by its per-channel mean, so its colour offset stays and its pattern goes. An (x, y) texel is constant along
 z: whatever that plane holds is painted down every wall as vertical streaks. Prints the evaluation of
-``train_detailizers.evaluate`` (10 unseen test shapes) before and after; the flattened checkpoints go to
+``train_detailizers.evaluate`` (10 unseen test shapes) before (the checkpoint's recorded evaluation where it has one)
+and after; the flattened checkpoints go to
 ``--out-dir`` (for ``scripts/recipe_search.py --compare``).
 """
 from __future__ import annotations
@@ -38,7 +39,8 @@ def flattened(name: str, planes, out_dir: Path) -> Path:
             p.copy_(p.mean(dim=(-1, -2), keepdim=True).expand_as(p))
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{Path(name).stem}_flat{''.join(map(str, planes))}.pt"
-    det.save(path, **det.metadata)
+    det.metadata.pop("eval", None)  # the original's evaluation is not this file's
+    det.save(path, flattened_albedo_planes=list(planes), flattened_from=str(name))
     return path
 
 
@@ -53,11 +55,12 @@ def main(argv=None) -> int:
     print("| detailizer | albedo plane | " + " | ".join(KEYS) + " |")
     print("|---|---|" + "---|" * len(KEYS))
     for name in args.detailizers:
+        recorded = load_detailizer(name).metadata.get("eval")  # train_detailizers.py stores the same evaluate()
         flat = " ".join(map(str, args.plane))
-        rows = (("as trained", resolve_detailizer(name)), (f"{flat} flattened",
-                                                           flattened(name, args.plane, args.out_dir)))
-        for label, path in rows:
-            e = evaluate(path)
+        rows = (("as trained", recorded or resolve_detailizer(name)),
+                (f"{flat} flattened", flattened(name, args.plane, args.out_dir)))
+        for label, e in rows:
+            e = e if isinstance(e, dict) else evaluate(e)
             print(f"| {Path(name).stem} | {label} | " + " | ".join(f"{e[k]:.3f}" for k in KEYS) + " |", flush=True)
     return 0
 

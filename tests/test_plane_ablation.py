@@ -24,6 +24,7 @@ def test_flattened_plane_is_its_mean_and_nothing_else_moves(tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a if k != "pos_albedo")
     assert torch.equal(a["pos_albedo"][:, :, 1:], b["pos_albedo"][:, :, 1:])
     assert after.metadata["prompt"] == before.metadata["prompt"]
+    assert "eval" not in after.metadata and after.metadata["flattened_albedo_planes"] == [0]  # not the original's
     both = load_detailizer(pa.flattened("chair_wooden", [1, 2], tmp_path))
     assert torch.equal(both.pos_albedo[:, :, 0], before.pos_albedo[:, :, 0])
     assert both.pos_albedo[0, :, 1:].std(dim=(-1, -2)).max() == 0
