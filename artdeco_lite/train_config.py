@@ -160,9 +160,7 @@ class TrainConfig:
             bad("betas", "must be two numbers in [0, 1)")
         if not self.guidance_scale >= 0:
             bad("guidance_scale", "must be >= 0")
-        if self.stage1_sds_form is not None and self.stage1_sds_form not in SDS_FORMS:
-            bad("stage1_sds_form", f"must be one of {SDS_FORMS} or None (= sds_form)")
-        for name, allowed in (("sds_form", SDS_FORMS), ("weighting", WEIGHTINGS), ("mask_target", MASK_TARGETS),
+        for name, allowed in (("sds_form", SDS_FORMS), ("stage1_sds_form", SDS_FORMS + (None,)), ("weighting", WEIGHTINGS), ("mask_target", MASK_TARGETS),
                               ("mask_dilate", DILATE_MODES), ("density_activation", DENSITY_ACTIVATIONS),
                               ("pos_grid_mode", POS_GRID_MODES)):
             if getattr(self, name) not in allowed:

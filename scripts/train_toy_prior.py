@@ -50,6 +50,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                                                 "toy_prior_1view.pt for --num-views 1)")
     ap.add_argument("--ckpt", default=None, help="training checkpoint (default outputs/toy_prior/<out name>.ckpt)")
     ap.add_argument("--resume", action="store_true", help="continue from --ckpt")
+    ap.add_argument("--init", default=None,
+                    help="start model and EMA from an exported prior (e.g. data/toy_prior/toy_prior.pt) with a fresh "
+                         "optimiser and warm-up: 'train longer' without its checkpoint. Not a prefix-exact "
+                         "continuation; --steps counts the new steps only")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps", type=int, default=8000, help="optimiser steps")
     ap.add_argument("--batch-groups", type=int, default=None,
@@ -147,6 +151,13 @@ def main(argv=None) -> None:
         step, history, smooth = state["step"], state["history"], state.get("smooth")
         restore_rng_state(state["rng"], gen)
         print(f"[train_toy_prior] resumed {ckpt} at step {step}")
+    elif args.init:
+        start = ToyMVDiffusion.load(args.init)
+        if start.config != model.config:
+            raise SystemExit(f"--init {args.init}: its config {start.config} differs from this run's {model.config}")
+        model.net.load_state_dict({k: v.float() for k, v in start.net.state_dict().items()})
+        ema = {k: p.detach().clone() for k, p in model.net.named_parameters()}
+        print(f"[train_toy_prior] initialised from {args.init} (its metadata: {start.meta.get('steps', '?')} steps)")
     n_params = sum(p.numel() for p in model.parameters())
     print(f"[train_toy_prior] {len(x0)} groups x {x0.shape[1]} views, {n_params / 1e6:.2f}M parameters, "
           f"{args.steps} steps x {args.batch_groups} groups")
@@ -196,7 +207,7 @@ def main(argv=None) -> None:
     final.net.load_state_dict({**model.net.state_dict(), **ema})
     meta = dict(command=command, seed=args.seed, steps=step, target_steps=args.steps, batch_groups=args.batch_groups,
                 minutes_this_run=round(minutes, 1), final_loss=history[-1][1] if history else None,
-                loss_history=history, data=str(args.data), threads=args.threads)
+                loss_history=history, data=str(args.data), threads=args.threads, init=args.init)
     final.save(out, half=True, **meta)
     final = ToyMVDiffusion.load(out).eval()  # what ships (float16-rounded weights)
     heldout = Path(args.data).with_name("heldout.npz")
