@@ -2,6 +2,7 @@
 
     python scripts/make_ladder.py                    # -> data/results/ladder.npz + ladder.json (~4 min, 1 thread)
     python scripts/make_ladder.py --quick            # 10 steps per optimisation (tests only; not shipped)
+    python scripts/make_ladder.py --prior P --out-dir outputs/ladder_P   # the rungs under another toy prior
 
 Rungs (all with the shipped toy prior and the recipe's SDS settings, TrainConfig defaults: x0 form, CFG 7.5,
 t ~ U(0.02, 0.5), rescale 0.5):
@@ -39,8 +40,8 @@ SDS_2D_STEPS, SDS_2D_LR = 300, 0.05
 PER_SHAPE_STEPS, PER_SHAPE_LR = 300, 1.0  # lr 1.0: in reproduce's BASELINE_LR_GRID (0.3 leaves density below 30)
 
 
-def ladder_for(prompt: str, detailizer: str, steps_2d: int, steps_3d: int) -> dict:
-    """All rungs for one prompt -> {"views": {rung: (4, 3, 64, 64) float}, "figures": {rung: {...}}, "shape": label}."""
+def ladder_for(prompt: str, detailizer: str, steps_2d: int, steps_3d: int, prior_path=None) -> dict:
+    """All rungs for one prompt (``prior_path``: None = the shipped prior) -> {"views": {rung: (4, 3, 64, 64) float}, "figures": {rung: {...}}, "shape": label}."""
     from artdeco_lite.api import load_detailizer
     from artdeco_lite.baseline import optimize_per_shape
     from artdeco_lite.cameras import canonical_views
@@ -57,7 +58,7 @@ def ladder_for(prompt: str, detailizer: str, steps_2d: int, steps_3d: int) -> di
     style, category = parse_prompt(prompt)[:2]
     label, coarse = test_shapes(category, 1)[0]
     cfg = TrainConfig(k=coarse.shape[0], prompt=prompt, category=category)
-    prior = load_toy_prior()
+    prior = load_toy_prior(prior_path)
     c2w = canonical_views().c2w
     truth = truth_figures(style, coarse)
     views, figs, timing = {}, {}, {}
@@ -109,6 +110,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="10 steps per optimisation, written to outputs/ladder/")
     ap.add_argument("--out-dir", default=None, help="default: data/results (outputs/ladder with --quick)")
+    ap.add_argument("--prior", default=None, help="toy prior file for rungs 1-3 (default: the shipped one; the "
+                                                  "detailizer rung is always the shipped detailizer)")
     args = ap.parse_args(argv)
     torch.manual_seed(0)
     torch.set_num_threads(1)
@@ -118,12 +121,13 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     result, arrays = {"rungs": list(RUNGS), "steps": {"sds_2d": steps[0], "per_shape": steps[1]}, "prompts": {}}, {}
     for i, (prompt, name) in enumerate(PROMPTS.items()):
-        r = ladder_for(prompt, name, *steps)
+        r = ladder_for(prompt, name, *steps, prior_path=args.prior)
         result["prompts"][prompt] = {k: r[k] for k in ("figures", "shape", "style", "detailizer")}
         arrays[f"views_{i}"] = np.stack([(r["views"][k] * 255).round().astype(np.uint8) for k in RUNGS])
         print(prompt, json.dumps({k: {m: round(x, 3) for m, x in f.items()} for k, f in r["figures"].items()}))
     result["seconds"] = time.perf_counter() - t0
-    result["command"] = "python scripts/make_ladder.py" + (" --quick" if args.quick else "")
+    result["command"] = "python scripts/make_ladder.py" + (" --quick" if args.quick else "") + (
+        f" --prior {args.prior}" if args.prior else "")
     np.savez_compressed(out / "ladder.npz", prompts=np.array(list(PROMPTS)), rungs=np.array(RUNGS), **arrays)
     (out / "ladder.json").write_text(json.dumps(result, indent=1, default=float) + "\n")
     print(f"wrote {out / 'ladder.npz'} and ladder.json in {result['seconds']:.0f} s")
