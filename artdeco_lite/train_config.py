@@ -160,9 +160,9 @@ class TrainConfig:
             bad("betas", "must be two numbers in [0, 1)")
         if not self.guidance_scale >= 0:
             bad("guidance_scale", "must be >= 0")
-        for name, allowed in (("sds_form", SDS_FORMS), ("stage1_sds_form", SDS_FORMS + (None,)), ("weighting", WEIGHTINGS), ("mask_target", MASK_TARGETS),
-                              ("mask_dilate", DILATE_MODES), ("density_activation", DENSITY_ACTIVATIONS),
-                              ("pos_grid_mode", POS_GRID_MODES)):
+        for name, allowed in (("sds_form", SDS_FORMS), ("stage1_sds_form", SDS_FORMS + (None,)),
+                              ("weighting", WEIGHTINGS), ("mask_target", MASK_TARGETS), ("mask_dilate", DILATE_MODES),
+                              ("density_activation", DENSITY_ACTIVATIONS), ("pos_grid_mode", POS_GRID_MODES)):
             if getattr(self, name) not in allowed:
                 bad(name, f"must be one of {allowed}")
         for name in ("pos_grid", "coord_features", "solid_interior"):

@@ -4,8 +4,8 @@
     python scripts/make_ladder.py --quick            # 10 steps per optimisation (tests only; not shipped)
     python scripts/make_ladder.py --prior P --out-dir outputs/ladder_P   # the rungs under another toy prior
 
-Rungs (all with the shipped toy prior and the recipe's SDS settings, TrainConfig defaults: x0 form, CFG 7.5,
-t ~ U(0.02, 0.5), rescale 0.5):
+Rungs (all with the shipped toy prior, or ``--prior``'s for rungs 1-3, and the recipe's SDS settings, TrainConfig
+defaults: x0 form, CFG 7.5, t ~ U(0.02, 0.5), rescale 0.5):
 
 0. ``truth``      -- the toy world's ``apply_style(style, coarse, seed=0)``, rendered like every 3D rung;
 1. ``ddim``       -- DDIM samples of the prior for the prompt (20 steps, CFG 5): what the prior itself draws;
@@ -41,7 +41,8 @@ PER_SHAPE_STEPS, PER_SHAPE_LR = 300, 1.0  # lr 1.0: in reproduce's BASELINE_LR_G
 
 
 def ladder_for(prompt: str, detailizer: str, steps_2d: int, steps_3d: int, prior_path=None) -> dict:
-    """All rungs for one prompt (``prior_path``: None = the shipped prior) -> {"views": {rung: (4, 3, 64, 64) float}, "figures": {rung: {...}}, "shape": label}."""
+    """All rungs for one prompt (``prior_path``: None = the shipped prior) -> {"views": {rung: (4, 3, 64, 64)
+    float}, "figures": {rung: {...}}, "shape": label}."""
     from artdeco_lite.api import load_detailizer
     from artdeco_lite.baseline import optimize_per_shape
     from artdeco_lite.cameras import canonical_views

@@ -3,6 +3,8 @@
     python scripts/make_toy_world.py --seed 0 --out outputs/toyworld          # once (done here if missing)
     python scripts/train_toy_prior.py --seed 0 --steps 8000 --max-minutes 60   # -> data/toy_prior/toy_prior.pt
     python scripts/train_toy_prior.py --seed 0 --steps 8000 --num-views 1      # single-view ablation prior
+    python scripts/train_toy_prior.py --init data/toy_prior/toy_prior.pt --seed 1 --steps 5890 --threads 2 \
+        --out outputs/prior_long/toy_prior.pt                                  # train the shipped prior on
 
 Objective (DDPM, Ho et al. 2020; MVDream §3): ``|| eps - eps_theta(alpha_t x0 + sigma_t eps, t, y, c) ||^2``
 with one t per 4-view group (the views are denoised jointly), the prompt replaced by the null prompt with
@@ -134,6 +136,8 @@ def main(argv=None) -> None:
     command = "python scripts/train_toy_prior.py " + " ".join(shlex.quote(a) for a in argv)
     print(f"[train_toy_prior] command: {command}\n[train_toy_prior] seed: {args.seed}  threads: {args.threads}")
 
+    if args.resume and args.init:
+        raise SystemExit("--resume continues a checkpoint, --init starts from an exported prior: give one of them")
     torch.manual_seed(args.seed)
     gen = torch.Generator().manual_seed(args.seed)
     x0, c2w, ids = load_data(Path(args.data), args.num_views)
@@ -151,7 +155,7 @@ def main(argv=None) -> None:
         step, history, smooth = state["step"], state["history"], state.get("smooth")
         restore_rng_state(state["rng"], gen)
         print(f"[train_toy_prior] resumed {ckpt} at step {step}")
-    elif args.init:
+    elif args.init:  # not combined with --resume (refused above)
         start = ToyMVDiffusion.load(args.init)
         if start.config != model.config:
             raise SystemExit(f"--init {args.init}: its config {start.config} differs from this run's {model.config}")

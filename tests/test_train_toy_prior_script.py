@@ -50,3 +50,8 @@ def test_init_with_another_architecture_is_refused(world, tmp_path):
     _train(world, tmp_path / "a.pt", "--steps", 1)
     with pytest.raises(SystemExit, match="--init .*config"):
         _train(world, tmp_path / "b.pt", "--steps", 1, "--num-views", 1, "--init", tmp_path / "a.pt")
+
+
+def test_init_and_resume_together_are_refused(world, tmp_path):
+    with pytest.raises(SystemExit, match="one of them"):
+        _train(world, tmp_path / "a.pt", "--steps", 1, "--resume", "--init", tmp_path / "nothing.pt")
