@@ -97,7 +97,8 @@ class TrainConfig:
     stage1_sds_form: str | None = None  # experiment (issue 11): the SDS form of stage 1 only (None = sds_form). "x0"
     # draws the prior's texture on the one simple shape from a flat start, where ISM only sharpens pixel noise
     # (the ladder, data/README.md); stage 2 then keeps and sharpens that phase with ISM. Measured on 4 detailizers:
-    # no style or carving target moves reliably (data/README.md "Vertical streaks ... the x0 form in stage 1")
+    # no style or carving target moves reliably (data/README.md "Vertical streaks ... the x0 form in stage 1").
+    # With one_stage it follows the schedules' stage 1 steps, like lambda_reg and t (on the whole set)
     ism_interval: float = 0.08  # ISM only: s = t - 0.08 T (LucidDreamer delta_t = 80 of 1000)
     ism_inversion_steps: int = 2  # ISM only: unconditional DDIM steps from the render to x_s (LucidDreamer: <= 5)
     weighting: str = "sds"  # w(t) of the eps form: "sds", "uniform", "fantasia3d", "sigma_over_alpha"
