@@ -71,14 +71,33 @@ def compare(path: Path, style: str, category: str, checkpoints: dict, title: str
 
 
 def main(argv=None) -> int:
-    argv = list(argv or sys.argv[1:])
-    if argv and argv[0] == "--compare":  # --compare OUT.png STYLE CATEGORY LABEL=CKPT.pt [LABEL=CKPT.pt ...]
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] in (["-h"], ["--help"]):
+        print(__doc__.strip())
+        return 0
+    if len(argv) < (5 if argv[:1] == ["--compare"] else 4) or (argv[0] != "--compare" and argv[0].startswith("-")):
+        print(f"recipe_search.py: expected NAME STYLE CATEGORY JSON or --compare OUT.png STYLE CATEGORY "
+              f"LABEL=CKPT.pt ..., got {argv}\n\n{__doc__.strip()}", file=sys.stderr)
+        return 2
+    if argv[0] == "--compare":  # --compare OUT.png STYLE CATEGORY LABEL=CKPT.pt [LABEL=CKPT.pt ...]
         out, style, category, *pairs = argv[1:]
+        bad = [p for p in pairs if "=" not in p]
+        if bad:
+            print(f"recipe_search.py --compare: each checkpoint is LABEL=CKPT.pt, got {bad}", file=sys.stderr)
+            return 2
         compare(Path(out), style, category, dict(p.split("=", 1) for p in pairs), f"{style} {category}: truth vs "
                 + " vs ".join(p.split("=", 1)[0] for p in pairs) + " (4 unseen test shapes)")
         return 0
     name, style, category, over = argv[:4]
-    over = json.loads(over)
+    try:
+        over = json.loads(over)
+    except json.JSONDecodeError as err:
+        print(f"recipe_search.py: the overrides must be a JSON object, e.g. '{{\"steps\": 200}}': {err}",
+              file=sys.stderr)
+        return 2
+    if not isinstance(over, dict):
+        print(f"recipe_search.py: the overrides must be a JSON object, got {over!r}", file=sys.stderr)
+        return 2
     torch.set_num_threads(1)
     cfg = TrainConfig(prompt=make_prompt(style, category), category=category, out_dir=str(OUT / name),
                       checkpoint_every=0, **over)
