@@ -16,12 +16,14 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-PROMPTS = ("a striped cake", "a wooden chair", "a brick building", "a golden animal", "a mossy table",
-           "a striped piece of furniture", "a wooden piece of furniture")  # the shipped detailizers' prompts
+from train_detailizers import SHIPPED  # noqa: E402
+
+PROMPTS = tuple(SHIPPED.values())  # the shipped detailizers' prompts
 
 
 def judged_samples(prior, prompts=PROMPTS, seeds: int = 8, steps: int = 20, guidance_scale: float = 5.0) -> dict:
@@ -47,11 +49,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=8, help="sample groups per prompt")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    from artdeco_lite.toy.toy_prior import ToyMVDiffusion, ToyPriorConfig, load_toy_prior
+    from artdeco_lite.toy.toy_prior import ToyMVDiffusion, load_toy_prior
     if args.untrained:
-        from artdeco_lite.toy.text import Tokenizer
         torch.manual_seed(0)
-        prior, name = ToyMVDiffusion(ToyPriorConfig(vocab_size=Tokenizer().vocab_size)).eval(), "untrained"
+        prior, name = ToyMVDiffusion().eval(), "untrained"  # the default config, as the shipped prior's
     else:
         prior, name = load_toy_prior(args.prior), args.prior or "shipped"
     scores = judged_samples(prior, seeds=args.seeds)

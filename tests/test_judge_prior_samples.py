@@ -7,8 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from artdeco_lite.toy.text import Tokenizer
-from artdeco_lite.toy.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, ToyPriorConfig, load_toy_prior
+from artdeco_lite.toy.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, load_toy_prior
 
 ROOT = Path(__file__).resolve().parent.parent
 _spec = importlib.util.spec_from_file_location("judge_prior_samples", ROOT / "scripts" / "judge_prior_samples.py")
@@ -18,7 +17,7 @@ _spec.loader.exec_module(jps)
 
 def test_random_prior_scores_at_the_floor_and_the_shipped_prior_high():
     torch.manual_seed(0)
-    untrained = ToyMVDiffusion(ToyPriorConfig(vocab_size=Tokenizer().vocab_size)).eval()
+    untrained = ToyMVDiffusion().eval()
     prompts = ("a brick building", "a striped cake")
     low = jps.judged_samples(untrained, prompts, seeds=1, steps=10)
     assert set(low) == set(prompts) and max(low.values()) <= 20
