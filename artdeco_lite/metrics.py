@@ -28,8 +28,8 @@ and from the density, they tell a style's detail from its mean colour painted on
   ``up(v)``, minus 1: 0 for the coarse shape itself, > 0 for grooves / bumps.
 
 Rendering metrics: the paper uses CLIP score and Render-FID with real CLIP / Stable Diffusion; this
-project replaces them by the toy judge's analogues (:mod:`artdeco_lite.toy.judge`), exposed as
-:func:`artdeco_lite.toy.evaluation.style_score` and ``render_fid`` (the method's modules never import the toy world).
+project replaces them by the toy judge's analogues, :func:`artdeco_lite.toy.judge.style_score` and
+:func:`artdeco_lite.toy.judge.render_fid` (the method's modules never import the toy world).
 """
 from __future__ import annotations
 

@@ -87,18 +87,17 @@ def test_bad_input_raises_clear_error(density, coarse, match):
         structure_scores(density, coarse)
 
 
-def test_style_score_wrapper_delegates_to_judge():
+def test_style_score_has_one_home_in_the_judge():
     judge = pytest.importorskip("artdeco_lite.toy.judge")
-    from artdeco_lite.toy.evaluation import render_fid, style_score
+    from artdeco_lite.toy import evaluation
 
+    assert evaluation.style_score is judge.style_score and not hasattr(evaluation, "render_fid")  # no wrappers
     torch.manual_seed(0)
-    net = judge.JudgeNet().eval()  # random weights: the wrapper must pass everything through unchanged
-    imgs, other = torch.rand(4, 3, 32, 32), torch.rand(4, 3, 32, 32)
-    s = style_score(imgs, "a wooden chair", judge=net)
-    assert s == judge.style_score(imgs, "a wooden chair", judge=net) and 0.0 <= s <= 100.0
-    assert render_fid(imgs, other, judge=net) == judge.render_fid(imgs, other, judge=net)
+    net = judge.JudgeNet().eval()  # random weights
+    imgs = torch.rand(4, 3, 32, 32)
+    assert 0.0 <= judge.style_score(imgs, "a wooden chair", judge=net) <= 100.0
     with pytest.raises(ValueError, match="unknown word"):
-        style_score(imgs, "a qwzxv chair", judge=net)
+        judge.style_score(imgs, "a qwzxv chair", judge=net)
 
 
 # ------------------------------------------------------------------ detail figures (issue 11): synthetic cases

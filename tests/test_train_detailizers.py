@@ -8,6 +8,7 @@ import pytest
 
 from artdeco_lite import api
 from artdeco_lite.apps import cli
+from artdeco_lite.apps.args import config_overrides
 from artdeco_lite.toy.text import parse_prompt, prompt_categories
 
 REPO = Path(__file__).resolve().parent.parent
@@ -62,7 +63,7 @@ def test_shipped_checkpoints_record_their_run(name):
 def test_cli_train_set_overrides_are_parsed_and_checked(tmp_path, capsys):
     from artdeco_lite.train import TrainConfig
 
-    got = cli._config_overrides(["guidance_scale=7.5", "mask_dilate=fine", "one_stage=true", "steps=3"], TrainConfig)
+    got = config_overrides(["guidance_scale=7.5", "mask_dilate=fine", "one_stage=true", "steps=3"], TrainConfig)
     assert got == {"guidance_scale": 7.5, "mask_dilate": "fine", "one_stage": True, "steps": 3}
     out = tmp_path / "x.pt"
     for bad in ("nope=1", "guidance_scale"):

@@ -19,15 +19,12 @@ import sys
 import time
 from pathlib import Path
 
+from ..voxels import MAX_K  # largest coarse grid `detailize` accepts (output (4k)^3; the paper uses k = 32)
+from .args import UsageError, config_overrides
 
 __all__ = ["main", "build_parser"]
 
 EXIT_BAD_INPUT = 2
-from ..voxels import MAX_K  # largest coarse grid `detailize` accepts (output (4k)^3; the paper uses k = 32)
-
-
-class UsageError(ValueError):
-    """Bad command-line input (reported as one ``error:`` line, exit 2)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -93,27 +90,6 @@ def cmd_train(args) -> int:
     return run(args)
 
 
-def _config_overrides(pairs, config_cls) -> dict:
-    """``["guidance_scale=7.5", "mask_dilate=fine"]`` -> {field: value}; values are read as JSON, else as text."""
-    import dataclasses
-
-    names = {f.name for f in dataclasses.fields(config_cls)}
-    out = {}
-    for pair in pairs or ():
-        key, sep, text = pair.partition("=")
-        if not sep or key not in names:
-            raise UsageError(f"--set wants FIELD=VALUE with a {config_cls.__name__} field; got {pair!r}")
-        try:
-            out[key] = json.loads(text)
-        except json.JSONDecodeError:
-            out[key] = text
-    return out
-
-
-def _slug(text: str) -> str:
-    return "_".join("".join(c if c.isalnum() else " " for c in text.lower()).split()) or "detailizer"
-
-
 def cmd_evaluate(args) -> int:
     from ..api import list_detailizers, load_detailizer
     from ..toy.evaluation import (SUMMARY_COLUMNS, TABLE_LEGEND, evaluate_detailizer, format_table, judge_missing, summarize,
@@ -163,7 +139,7 @@ def cmd_reproduce(args) -> int:
     kw = {k: v for k, v in (("steps", args.steps), ("baseline_steps", args.baseline_steps), ("out", args.out),
                             ("prior", args.prior), ("preset", args.config), ("seeds", seeds),
                             ("baseline_lr", args.baseline_lr)) if v is not None}
-    overrides = _config_overrides(args.set, TrainConfig)  # on top of the preset; checked with it below
+    overrides = config_overrides(args.set, TrainConfig)  # on top of the preset; checked with it below
     if args.prior is not None and Path(args.prior).is_file():
         from ..toy.toy_prior import load_toy_prior
 

@@ -10,6 +10,7 @@ replaced or skipped with a one-line message saying so; the demo always exits 0.
 """
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -19,12 +20,14 @@ import numpy as np
 import torch
 
 from ..api import list_detailizers, load_detailizer
-from ..toy.evaluation import (SUMMARY_COLUMNS, TABLE_LEGEND, evaluate_detailizer, format_table,  # noqa: F401
-                              judge_missing, render_coarse, render_views, say, summarize, test_shapes)
+from ..toy.evaluation import (SUMMARY_COLUMNS, TABLE_LEGEND, evaluate_detailizer, format_table, judge_missing,
+                              render_coarse, render_views, summarize, test_shapes)
 
 UNTRAINED_DENSITY_BIAS = 60.0  # fallback net: softplus(logit + 60) ~ 60 > 30, the mask renders/exports as a solid
 
 __all__ = ["DemoConfig", "run_demo", "save_sheet"]
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -41,6 +44,11 @@ class DemoConfig:
     quick: bool = False  # fewer shapes and steps (the tests use this)
     messages: list = field(default_factory=list)  # what was missing / skipped, for the summary
 
+    def note(self, msg: str) -> None:
+        """Log ``msg`` (INFO: the CLI prints it, a notebook shows it once logging is configured) and remember it in
+        :attr:`messages`."""
+        logger.info(msg)
+        self.messages.append(msg)
 
 
 def shipped_or_untrained(cfg: DemoConfig) -> list[tuple[str, object]]:
@@ -50,7 +58,7 @@ def shipped_or_untrained(cfg: DemoConfig) -> list[tuple[str, object]]:
     names = list_detailizers(missing_ok=True)  # no data: the untrained fallback below
     if names:
         return [(n, load_detailizer(n)) for n in names]
-    say(cfg, "NOTE: no trained detailizer is shipped in data/checkpoints yet -- running an UNTRAINED "
+    cfg.note("NOTE: no trained detailizer is shipped in data/checkpoints yet -- running an UNTRAINED "
              f"Detailizer(width=8) (random weights; density bias {UNTRAINED_DENSITY_BIAS:g} so that the structure "
              "mask shows as a solid: expect the dilated coarse shape in random colours, no style)")
     torch.manual_seed(cfg.seed)
@@ -89,12 +97,12 @@ def live_training(cfg: DemoConfig) -> None:
         from ..toy.training import train_detailizer
         from ..train import TrainConfig
     except ImportError as e:
-        say(cfg, f"skipping the live SDS run: the trainer or the toy prior is not available ({e})")
+        cfg.note(f"skipping the live SDS run: the trainer or the toy prior is not available ({e})")
         return
     try:
         prior = load_toy_prior()
     except (FileNotFoundError, ValueError, OSError) as e:
-        say(cfg, f"skipping the live SDS run: the toy prior could not be loaded ({e})")
+        cfg.note(f"skipping the live SDS run: the toy prior could not be loaded ({e})")
         return
     steps = cfg.live_steps_quick if cfg.quick else cfg.live_steps
     run_dir = cfg.out / "live_training"
@@ -125,19 +133,19 @@ def run_demo(cfg: DemoConfig | None = None) -> list[dict]:
     n = 1 if cfg.quick else cfg.shapes_per_category
     sheet, summary, n_meshes = [], [], 0
     if judge_missing():
-        say(cfg, judge_missing())
+        cfg.note(judge_missing())
     for name, det in shipped_or_untrained(cfg):
         meta = det.metadata
         category, prompt = meta.get("category", "chair"), meta.get("prompt", "")
         k = int(meta.get("k", cfg.k))
-        rows = evaluate_detailizer(det, test_shapes(category, n, k, cfg), prompt, cfg.image_size, cfg.n_samples,
-                                   keep=True, progress=f"{name}")
+        shapes = test_shapes(category, n, k, note=cfg.note)
+        rows = evaluate_detailizer(det, shapes, prompt, cfg.image_size, cfg.n_samples, keep=True, progress=f"{name}")
         for r in rows:
             try:
                 export_mesh(r["density"], r["albedo"], cfg.out / "meshes" / f"{name}__{r['label']}.glb")
                 n_meshes += 1
             except ValueError as e:  # nothing above the export threshold (e.g. an untrained net)
-                say(cfg, f"no mesh for {name} / {r['label']}: {e}")
+                cfg.note(f"no mesh for {name} / {r['label']}: {e}")
             title = f"{name}\n{r['label']}\nS {r['strict_iou']:.2f} L {r['loose_iou']:.2f}"
             title += "" if math.isnan(r["style"]) else f" st {r['style']:.0f}"
             sheet.append((title, r["coarse"], r["views"]))

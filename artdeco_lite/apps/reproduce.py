@@ -213,7 +213,7 @@ def run_reproduce(cfg: ReproduceConfig, guidance=None, guidance_1view=None, comm
     from ..train_config import PRESETS_DIR, load_config, preset_names
 
     out = Path(cfg.out)
-    old, views = previous_result(out) if cfg.only else ({}, {})  # before any work: a bad file fails now
+    old, views = previous_result(out, FORMAT) if cfg.only else ({}, {})  # before any work: a bad file fails now
     if write:
         check_writable_dir(out, what="result folder")  # now, not after the jobs
     t_start, sets = time.time(), evaluation_sets(cfg)
@@ -238,7 +238,7 @@ def run_reproduce(cfg: ReproduceConfig, guidance=None, guidance_1view=None, comm
     done = _run_all(phases, cfg.jobs, progress, len(first) + n_main)
     ref = reference(cfg, sets)
     runs = {n: e for n, e in old.get("runs", {}).items() if n not in skipped}
-    new, new_views = entries(done[-1], ref)
+    new, new_views = entries(done[-1], ref, RUNS)
     runs.update(new)
     views.update(new_views)
     wall = time.time() - t_start

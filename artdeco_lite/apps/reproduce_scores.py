@@ -26,7 +26,8 @@ def _score(density, albedo, v, prompt: str, size: int, n_samples: int) -> tuple[
     """Strict/Loose-IoU, style, density percentiles and absolute detail figures of one detailed shape, and its 4
     canonical views (4, 3, size, size)."""
     from ..metrics import structure_scores
-    from ..toy.evaluation import detail_figures, render_views, style_score
+    from ..toy.evaluation import detail_figures, render_views
+    from ..toy.judge import style_score
 
     s = structure_scores(density, v)
     views, opacity = render_views(density, albedo, size, n_samples, with_opacity=True)
@@ -122,13 +123,13 @@ def stats(xs) -> dict:
             "std": float(xs.std(ddof=1)) if xs.size > 1 else math.nan, "n": int(xs.size)}
 
 
-def entries(results: list[dict], ref: dict) -> tuple[dict, dict]:
+def entries(results: list[dict], ref: dict, runs: dict) -> tuple[dict, dict]:
     """Job results + the reference -> ({run name: JSON entry}, {"name/set": uint8 (4, H, W, 3) views of the first
-    shape, first seed}). An entry: what, kind, overrides, factors, config (resolved, first seed), seeds, per_seed
-    {seed: summary (means over shapes + render_fid), per_shape, train_s, s_per_step, wall_s, eval_s, curves},
-    summary {set: {key: stats over seeds}}."""
-    from ..toy.evaluation import render_fid
-    from .reproduce import RUNS
+    shape, first seed}). ``runs`` is the table's row definitions (:data:`artdeco_lite.apps.reproduce.RUNS`:
+    name -> (what, overrides, factors)). An entry: what, kind, overrides, factors, config (resolved, first seed),
+    seeds, per_seed {seed: summary (means over shapes + render_fid), per_shape, train_s, s_per_step, wall_s, eval_s,
+    curves}, summary {set: {key: stats over seeds}}."""
+    from ..toy.judge import render_fid
 
     grouped: dict = {}
     for r in [*results, ref]:  # the baseline's per-shape jobs of one seed concatenated
@@ -155,9 +156,9 @@ def entries(results: list[dict], ref: dict) -> tuple[dict, dict]:
         first = by_seed[min(by_seed)]
         sets = list(per_seed[str(min(by_seed))]["summary"])
         keys = (*SCORE_KEYS, "render_fid")
-        out[name] = {"what": RUNS[name][0] if name in RUNS else "toy-world truth (styles.apply_style)",
-                     "kind": first["kind"], "overrides": RUNS[name][1] if name in RUNS else None,
-                     "factors": RUNS[name][2] if name in RUNS else None, "config": first["config"],
+        out[name] = {"what": runs[name][0] if name in runs else "toy-world truth (styles.apply_style)",
+                     "kind": first["kind"], "overrides": runs[name][1] if name in runs else None,
+                     "factors": runs[name][2] if name in runs else None, "config": first["config"],
                      "seeds": sorted(by_seed), "lr": first["lr"], "per_seed": per_seed,
                      "summary": {s: {k: stats([p["summary"][s][k] for p in per_seed.values()]) for k in keys}
                                  for s in sets},
@@ -185,11 +186,10 @@ def sweep_summary(results: list[dict]) -> dict:
             "chosen": best["lr"]}
 
 
-def previous_result(out: Path) -> tuple[dict, dict]:
+def previous_result(out: Path, fmt: int) -> tuple[dict, dict]:
     """(reproduce.json, reproduce_views.npz) of an earlier run in ``out`` for ``--only`` to merge into; ({}, {})
-    where there is none. A file that cannot be read, or of an older format, is a ValueError naming it."""
-    from .reproduce import FORMAT
-
+    where there is none. A file that cannot be read, or of another format than ``fmt`` (the current layout,
+    :data:`artdeco_lite.apps.reproduce.FORMAT`), is a ValueError naming it."""
     path, vpath = out / "reproduce.json", out / "reproduce_views.npz"
     if not path.is_file():
         return {}, {}
@@ -197,8 +197,8 @@ def previous_result(out: Path) -> tuple[dict, dict]:
         old = json.loads(path.read_text())
         if not isinstance(old, dict) or not isinstance(old.get("runs", {}), dict):
             raise ValueError("not a reproduce result (no 'runs' table)")
-        if old.get("format") != FORMAT:
-            raise ValueError(f"an older result format ({old.get('format', 1)}, this is {FORMAT})")
+        if old.get("format") != fmt:
+            raise ValueError(f"an older result format ({old.get('format', 1)}, this is {fmt})")
     except (ValueError, UnicodeDecodeError) as e:
         raise ValueError(f"cannot merge --only into {path}: {e}; move it away or run without --only") from None
     try:

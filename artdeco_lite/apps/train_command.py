@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cli import UsageError, _config_overrides, _slug
+from .args import UsageError, config_overrides, slug
 
 __all__ = ["cmd_train", "RUN_FILE"]
 
@@ -64,8 +64,8 @@ def _new_run(args, TrainConfig):
     for key in ("steps", "seed"):
         if getattr(args, key) is not None:
             kwargs[key] = getattr(args, key)
-    kwargs.update(_config_overrides(args.set, TrainConfig))
-    run_dir = Path(args.run_dir) if args.run_dir else output_dir() / "runs" / _slug(prompt)
+    kwargs.update(config_overrides(args.set, TrainConfig))
+    run_dir = Path(args.run_dir) if args.run_dir else output_dir() / "runs" / slug(prompt)
     kwargs["out_dir"] = str(run_dir)
     cfg = TrainConfig(**kwargs)  # ValueError on a bad category / step count / override value
     out = Path(args.out) if args.out else _default_out(prompt)
@@ -100,7 +100,7 @@ def _resumed_run(args, TrainConfig):
 def _default_out(prompt: str) -> Path:
     from ..paths import output_dir
 
-    return output_dir() / "checkpoints" / f"{_slug(prompt)}.pt"
+    return output_dir() / "checkpoints" / f"{slug(prompt)}.pt"
 
 
 def _claim_run_dir(run_dir: Path, overwrite: bool, clear: bool = True) -> None:
@@ -144,7 +144,7 @@ def _train_and_save(cfg, guidance, out: Path, run_dir: Path, resume: bool, main_
         except OSError:
             import tempfile
 
-            safe = Path(tempfile.gettempdir()) / f"artdeco_{_slug(cfg.prompt)}_{os.getpid()}.pt"
+            safe = Path(tempfile.gettempdir()) / f"artdeco_{slug(cfg.prompt)}_{os.getpid()}.pt"
             det.save(safe, **meta)
         raise OSError(f"could not write {out} ({e.strerror or e}); the trained weights are safe in {safe}") from None
     print(f"wrote {out} ({cfg.steps} steps in {wall:.0f} s; run folder {run_dir}); use it with --detailizer {out}, "

@@ -6,42 +6,32 @@ Used by the demo, the CLI's ``evaluate``, ``reproduce``, the training scripts an
 """
 from __future__ import annotations
 
-import logging
 import math
 import time
+from typing import Callable
 
 import numpy as np
 import torch
 
 from ..metrics import (carved_fraction, speckle_energy, structure_scores, surface_detail, texture_energy,
-                       texture_period,
-                       view_consistency)
+                       texture_period, view_consistency)
+from .judge import style_score  # the toy judge's CLIP-score analogue (its one home: toy/judge.py)
 
-__all__ = ["test_shapes", "render_views", "render_coarse", "judge_missing", "evaluate_detailizer", "style_score",
-           "render_fid", "format_table", "summarize", "TABLE_LEGEND", "SUMMARY_COLUMNS", "detail_figures",
-           "truth_figures", "relative_detail", "DETAIL_KEYS", "TRUTH_SEEDS", "carving_visibility"]
+__all__ = ["test_shapes", "render_views", "render_coarse", "judge_missing", "evaluate_detailizer", "format_table",
+           "summarize", "TABLE_LEGEND", "SUMMARY_COLUMNS", "detail_figures", "truth_figures", "relative_detail",
+           "DETAIL_KEYS", "TRUTH_SEEDS", "carving_visibility"]
 
 TRUTH_SEEDS = (0, 1)  # texture phases of the toy world's truth the detail figures are relative to (mean figures)
 
 
-logger = logging.getLogger(__name__)
-
-
-def say(cfg, msg: str) -> None:
-    """Log ``msg`` (INFO: the CLI prints it, a notebook shows it once logging is configured) and remember it in
-    ``cfg.messages`` (DemoConfig), when a cfg is given."""
-    logger.info(msg)
-    if cfg is not None:
-        cfg.messages.append(msg)
-
-
 # --------------------------------------------------------------------------- inputs
-def test_shapes(category: str, n: int, k: int = 16, cfg: DemoConfig | None = None,
-                split: str = "test") -> list[tuple[str, np.ndarray]]:
+def test_shapes(category: str, n: int, k: int = 16, split: str = "test", *,
+                note: Callable[[str], None] | None = None) -> list[tuple[str, np.ndarray]]:
     """``n`` shapes evenly spaced over a coarse split of ``category``, as (label, bool (k, k, k)) pairs.
 
     Falls back to procedural shapes (:func:`artdeco_lite.toy.shapes.make_shape`, seeds 1000+ for "test", 0+
-    otherwise) when the dataset module or that category's file is not available.
+    otherwise) when the dataset module or that category's file is not available; ``note`` (e.g. the demo's
+    message log) is then told so in one line.
     """
     try:
         from .datasets import load_coarse_dataset
@@ -51,9 +41,9 @@ def test_shapes(category: str, n: int, k: int = 16, cfg: DemoConfig | None = Non
         from .shapes import make_shape
 
         s0 = 1000 if split == "test" else 0
-        if cfg is not None:
-            say(cfg, f"note: no coarse {split} set for {category} ({' '.join(str(e).split())}); using procedural "
-                     f"shapes (seeds {s0}+)")
+        if note is not None:
+            note(f"note: no coarse {split} set for {category} ({' '.join(str(e).split())}); using procedural "
+                 f"shapes (seeds {s0}+)")
         return [(f"{category}_s{s0 + i}", make_shape(category, k=k, seed=s0 + i)) for i in range(n)]
     idx = np.unique(np.linspace(0, len(grids) - 1, min(n, len(grids))).round().astype(int))  # spread over the split
     return [(f"{category}_{split}{i}", grids[i].astype(bool)) for i in idx]
@@ -181,7 +171,7 @@ def relative_detail(figures: dict, truth: dict) -> dict:
 
 # --------------------------------------------------------------------------- evaluation
 def judge_missing() -> str | None:
-    """None if the toy judge (module + weights) loads, else why not (one line)."""
+    """None if the toy judge (its weights file) loads, else why not (one line)."""
     try:
         from .judge import load_judge
 
@@ -269,18 +259,3 @@ def summarize(name: str, prompt: str, rows: list[dict]) -> dict:
         vals = [r.get(k, math.nan) for r in rows]
         mean[k] = float(np.nanmean(vals)) if np.isfinite(vals).any() else math.nan
     return {"detailizer": name, "prompt": prompt or "-", "n": len(rows), **mean}
-
-
-# --------------------------------------------------------------------------- the toy judge's scores
-def style_score(images, prompt: str, **kwargs) -> float:
-    """The toy judge's CLIP-score analogue of rendered views ``images`` (N, 3, H, W) for ``prompt``, in [0, 100]."""
-    from . import judge
-
-    return float(judge.style_score(images, prompt, **kwargs))
-
-
-def render_fid(a, b, **kwargs) -> float:
-    """The toy judge's Render-FID analogue between two image sets (see :func:`artdeco_lite.toy.judge.render_fid`)."""
-    from . import judge
-
-    return float(judge.render_fid(a, b, **kwargs))
