@@ -12,7 +12,7 @@ in the [-1, 1]^3 frame (see :mod:`artdeco_lite.voxels`). A fine voxel is occupie
 of threestudio's isosurface code.
 
 Detail figures (a departure: not in the paper, whose CLIP score and Render-FID with real networks are
-assumed to see texture; the toy judge alone was fooled by palette, issue 11). Computed from rendered views
+assumed to see texture; the toy judge alone was once fooled by palette). Computed from rendered views
 and from the density, they tell a style's detail from its mean colour painted on the coarse shape:
 
 * :func:`texture_energy` -- mean square of ``Y - G_sigma * Y`` (luminance minus its Gaussian blur, sigma 2 px at
@@ -298,7 +298,7 @@ def albedo_saturation(density, albedo, threshold: float = OCCUPANCY_THRESHOLD, e
     """Share of the albedo channels of the occupied voxels (``density > threshold``) below ``eps`` or above
     ``1 - eps``: (K, K, K) density, (K, K, K, 3) albedo -> [0, 1], nan for an empty output. The toy world's truth
     scores 0 for every style but dotted (pure white dots: ~0.1); a sigmoid albedo driven past the palette
-    (issue 11) approaches 1, and loses its gradient with it."""
+    (SDS pushing colours to saturation) approaches 1, and loses its gradient with it."""
     occ = _check_density(density) > threshold
     a = np.asarray(albedo, dtype=np.float32)
     if a.shape != occ.shape + (3,):

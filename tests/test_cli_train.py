@@ -1,4 +1,4 @@
-"""``train`` as a new user meets it (issue 13): nothing lost, nothing overwritten, every bad input one line.
+"""``train`` as a new user meets it: nothing lost, nothing overwritten, every bad input one line.
 
 In-process ``main(argv)`` with a Gaussian prior in place of the toy prior (fast, deterministic) and a tiny config
 on the shipped k = 16 training shapes.

@@ -107,7 +107,7 @@ def test_image_grid_and_bad_inputs():
 
 
 def test_fixed_silhouette_keeps_the_background_white_and_paints_only_the_object():
-    """``silhouette`` composites the optimised images on white (issue 11's "2D SDS on a fixed silhouette"): pixels
+    """``silhouette`` composites the optimised images on white ("2D SDS on a fixed silhouette"): pixels
     outside stay exactly 1, pixels inside move toward the prior's mean; a wrong shape is a clear error."""
     g = gaussian_demo_guidance(size=16)
     sil = torch.zeros(1, 1, 16, 16)

@@ -1,6 +1,6 @@
 """``python -m artdeco_lite train``: a new run (``--config`` < flags < ``--set``) or ``--resume RUN_DIR``.
 
-Nothing lost, nothing overwritten (issue 13): ``--out`` and the run folder are checked before training; every run
+Nothing lost, nothing overwritten: ``--out`` and the run folder are checked before training; every run
 has a folder (``--run-dir``, default ``outputs/runs/<prompt>``) with the resumable ``checkpoint.pt``,
 ``config.json``, ``metrics.jsonl`` and ``cli.json`` (its ``--out`` / ``--prior``, for ``--resume``); a folder that
 holds an earlier run's checkpoint is refused unless ``--overwrite``; Ctrl-C / SIGTERM checkpoint after the step

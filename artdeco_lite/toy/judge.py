@@ -18,8 +18,8 @@ Images of any size are area-resized to 32x32; any background colour is fine (tra
 The judge's style head has :data:`JUDGE_CLASSES`: the 8 prompt styles, the judge-only palette twins
 (:data:`artdeco_lite.toy.styles.DISTRACTOR_STYLES`: "tiled" has brick's colours, "mottled" striped's) and
 "untextured" (flat mean-colour and blurred renders, made on the fly in training). So palette alone does
-not win a style's probability: a render must show the style's texture (issue 11: the first judge, trained on
-8 styles with 8 palettes, gave 99.4 to a flat brown chair for "wooden").
+not win a style's probability: a render must show the style's texture (why: a first judge trained on the
+8 styles with 8 palettes alone gave 99.4 to a flat brown chair for "wooden").
 """
 from __future__ import annotations
 

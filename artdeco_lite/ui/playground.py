@@ -127,34 +127,23 @@ def optimize_images(guidance: Guidance, prompt: str, *, n_views: int | None = No
         Logged as ``rmse`` = RMS distance of ``encode_images(rgb)`` to it (e.g. a Gaussian prior's mean).
     silhouette : Tensor (V, 1, H, W) in [0, 1], optional
         A fixed alpha mask: the optimised images are ``silhouette * sigmoid(logits) + (1 - silhouette)``, an object
-        composited on white, so SDS can only paint the object ("2D SDS on a fixed silhouette", issue 11's ladder).
+        composited on white, so SDS can only paint the object ("2D SDS on a fixed silhouette": can the prior
+        paint the style on a known shape at all, before any 3D question).
     """
     if steps < 0 or int(steps) != steps:
         raise ValueError(f"steps must be a non-negative integer; got {steps!r}")
     if not lr > 0:
         raise ValueError(f"lr must be > 0; got {lr!r}")
     guidance.eval().requires_grad_(False)
-    v = int(n_views) if n_views is not None else int(guidance.num_views)
-    if v < 1 or v % guidance.num_views:
-        raise ValueError(f"n_views = {v} is not a positive multiple of guidance.num_views = {guidance.num_views}")
-    hw = int(size) if size is not None else int(guidance.image_size)
     gen = torch.Generator().manual_seed(seed)
-    if init is None:
-        init = 0.25 + 0.5 * torch.rand(v, 3, hw, hw, generator=gen)
-    if tuple(init.shape) != (v, 3, hw, hw):
-        raise ValueError(f"init must have shape {(v, 3, hw, hw)}; got {tuple(init.shape)}")
-    if silhouette is not None and tuple(silhouette.shape) != (v, 1, hw, hw):
-        raise ValueError(f"silhouette must have shape {(v, 1, hw, hw)}; got {tuple(silhouette.shape)}")
-    logits = torch.logit(init.detach().float().clamp(1e-4, 1 - 1e-4)).clone().requires_grad_(True)
+    logits = _initial_logits(guidance, n_views, size, init, silhouette, gen)
     opt = torch.optim.Adam([logits], lr=lr)
     cond = guidance.encode_prompt([prompt])
     t_range = t_schedule_fn(t_schedule, steps)
     when = _snapshot_steps(steps, snapshots)
     images, history, x0_hat = [], [], None
     for step in range(steps + 1):
-        rgb = torch.sigmoid(logits)
-        if silhouette is not None:  # composite on white: the background is not optimised
-            rgb = silhouette * rgb + (1.0 - silhouette)
+        rgb = _composite(logits, silhouette)
         if step in when:
             images.append(rgb.detach().clone())
         if step == steps:
@@ -162,19 +151,49 @@ def optimize_images(guidance: Guidance, prompt: str, *, n_views: int | None = No
         t_min, t_max = t_range(step)
         out = sds_loss(form, guidance, rgb, cond, c2w, t_range=(t_min, t_max), guidance_scale=guidance_scale,
                        generator=gen, weighting=weighting, recon_std_rescale=recon_std_rescale)
-        info = {"step": step, "loss": float(out.loss.detach()), "grad_norm": out.grad_norm, "t_min": t_min,
-                "t_max": t_max, "t": out.t.tolist()}
-        if reference is not None:
-            with torch.no_grad():
-                info["rmse"] = float((guidance.encode_images(rgb) - reference).pow(2).mean().sqrt())
-        history.append(info)
+        history.append(_step_record(step, out, t_min, t_max, guidance, rgb, reference))
         x0_hat = out.x0_hat
         opt.zero_grad(set_to_none=True)
         out.loss.backward()
         opt.step()
-    if x0_hat is None:
+    if x0_hat is None:  # steps = 0: no SDS step ran, so there is no reconstruction; report the initial images
         x0_hat = guidance.encode_images(images[-1])
     return PlaygroundResult(torch.stack(images), when, history, guidance.decode_images(x0_hat))
+
+
+def _initial_logits(guidance: Guidance, n_views: int | None, size: int | None, init: torch.Tensor | None,
+                    silhouette: torch.Tensor | None, gen: torch.Generator) -> torch.Tensor:
+    """The learnable logits (V, 3, H, W) of :func:`optimize_images`: ``logit(init)``, or of uniform noise in
+    [0.25, 0.75] drawn from ``gen``; checks V against ``guidance.num_views`` and the shapes of init and silhouette."""
+    v = int(n_views) if n_views is not None else int(guidance.num_views)
+    if v < 1 or v % guidance.num_views:
+        raise ValueError(f"n_views = {v} is not a positive multiple of guidance.num_views = {guidance.num_views}")
+    hw = int(size) if size is not None else int(guidance.image_size)
+    if init is None:
+        init = 0.25 + 0.5 * torch.rand(v, 3, hw, hw, generator=gen)
+    if tuple(init.shape) != (v, 3, hw, hw):
+        raise ValueError(f"init must have shape {(v, 3, hw, hw)}; got {tuple(init.shape)}")
+    if silhouette is not None and tuple(silhouette.shape) != (v, 1, hw, hw):
+        raise ValueError(f"silhouette must have shape {(v, 1, hw, hw)}; got {tuple(silhouette.shape)}")
+    return torch.logit(init.detach().float().clamp(1e-4, 1 - 1e-4)).clone().requires_grad_(True)
+
+
+def _composite(logits: torch.Tensor, silhouette: torch.Tensor | None) -> torch.Tensor:
+    """The images ``sigmoid(logits)``, with a silhouette composited on white (the background is not optimised)."""
+    rgb = torch.sigmoid(logits)
+    return rgb if silhouette is None else silhouette * rgb + (1.0 - silhouette)
+
+
+def _step_record(step: int, out, t_min: float, t_max: float, guidance: Guidance, rgb: torch.Tensor,
+                 reference: torch.Tensor | None) -> dict:
+    """One :attr:`PlaygroundResult.history` entry from the step's :class:`~artdeco_lite.losses.SDSOutput`; with a
+    ``reference``, the RMS distance of the images (model space, before the step) to it."""
+    info = {"step": step, "loss": float(out.loss.detach()), "grad_norm": out.grad_norm, "t_min": t_min,
+            "t_max": t_max, "t": out.t.tolist()}
+    if reference is not None:
+        with torch.no_grad():
+            info["rmse"] = float((guidance.encode_images(rgb) - reference).pow(2).mean().sqrt())
+    return info
 
 
 def mc_sds_grad(guidance: Guidance, rgb: torch.Tensor, prompt: str, t: int, n_samples: int = 64, *,
