@@ -12,11 +12,19 @@ Layout (supplementary "Network architecture"; official ``threestudio/models/netw
 The official code uses w = 64 (about 18.7M parameters per network, ~1.5 TMAC per forward at 32^3 -> 128^3);
 the toy default here is w = 8 (k = 16 -> K = 64), which trains on a laptop CPU.
 
-Density  v_d = softplus(G_d(v)) * v_m      (§3.1: v'_d in [0, inf), masked by v_m)
-Albedo   v_a = sigmoid(G_a(v))              (§3.1: v_a in [0, 1]^3, not masked, as in the paper)
+The heads (§3.1)::
+
+    Density  v_d = softplus(G_d(v)) * v_m      (v'_d in [0, inf), masked by the structure mask v_m)
+    Albedo   v_a = sigmoid(G_a(v))              (v_a in [0, 1]^3, not masked, as in the paper)
+
+They are written once, in :mod:`artdeco_lite.heads` (:func:`~artdeco_lite.heads.compose`), which also names the
+toy preset's departures from them (bounded density, position planes, coordinate features, shell bias, solid
+interior; all off at the paper's defaults).
 
 ``forward`` is the differentiable path the trainer uses; ``detailize`` is the numpy-in / numpy-out inference
-path used by the editor and the demo, which can take the fast path of :mod:`artdeco_lite.fast.fastpath`.
+path used by the editor and the demo: it runs :func:`artdeco_lite.fast.fastpath.run_detailizer`, which knows the
+network only through its interface (``config``, ``mask``, ``heads``, ``G_d`` / ``G_a``), so the import runs one
+way (fast/ never imports this module).
 """
 from __future__ import annotations
 
@@ -31,14 +39,20 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .checkpointing import atomic_torch_save
-from .voxels import DILATE_MODES, MAX_K, check_grid_size, dilate_t, structure_mask_t, validate_voxels
+from .fast.fastpath import run_detailizer
+from .heads import (DENSITY_ACTIVATIONS, PLANE_AXES, axis_view, coarse_inside, compose, fourier_axis, grid_index,
+                    solid_floor)
+from .voxels import DILATE_MODES, MAX_K, check_grid_size, structure_mask_t, validate_voxels
 
-__all__ = ["UpsampleCNN", "DetailizerConfig", "DetailizerOutput", "Detailizer", "receptive_field_of"]
+__all__ = ["UpsampleCNN", "DetailizerConfig", "DetailizerOutput", "Detailizer", "receptive_field_of",
+           "DENSITY_ACTIVATIONS"]
 
 COARSE_DILATIONS = (1, 2, 2, 1, 1)  # official DECORGAN encoder dilations
 COARSE_WIDTHS = (1, 2, 4, 4, 8)  # multiples of w for the five coarse convs (64,128,256,256,512 at w=64)
-PLANES = {"triplane": 3, "sides": 2}  # position planes per pos_grid_mode ("full" is one K^3 grid)
-POS_GRID_MODES = ("full", *PLANES)  # the values of pos_grid_mode
+# Read only by DetailizerConfig's validation (and train_config) until the pos_grid_mode field is removed: the
+# network reads no mode, its position planes are always a triplane (heads.read_planes). Goes with that field.
+POS_GRID_MODES = ("full", "triplane", "sides")
+RETIRED_IN = "d9900e6"  # the last commit with the retired pos_grid_mode values "full" and "sides"
 
 
 class UpsampleCNN(nn.Module):
@@ -66,10 +80,11 @@ class UpsampleCNN(nn.Module):
         self.layers = nn.ModuleList(layers)
         self.slope = slope
         self.width, self.in_channels, self.out_channels = w, in_channels, out_channels
-        # DEPARTURE (issue 11): CoordConv-style Fourier features of the absolute fine-voxel coordinates, concatenated
-        # after the last x2 upsampling and mixed by a 1^3 conv before the output conv. The toy styles are solid
-        # textures of those coordinates; a translation-equivariant CNN on a binary grid sees a constant input deep
-        # inside a part and can only paint the mean colour there. The features give it one global texture phase.
+        # DEPARTURE (the toy preset's coordinate features, heads.py item 3): CoordConv-style Fourier features of the
+        # absolute fine-voxel coordinates, concatenated after the last x2 upsampling and mixed by a 1^3 conv before
+        # the output conv. The toy styles are solid textures of those coordinates; a translation-equivariant CNN on
+        # a binary grid sees a constant input deep inside a part and can only paint the mean colour there. The
+        # features give it one global texture phase. 0 (the paper): no mix layer.
         self.coord_features = int(coord_features)
         self.mix = nn.Conv3d(2 * w + 6 * self.coord_features, 2 * w, 1) if self.coord_features else None
 
@@ -86,7 +101,7 @@ class UpsampleCNN(nn.Module):
         return x
 
     def mix_coords(self, x: torch.Tensor, offset=(0, 0, 0)) -> torch.Tensor:
-        """``self.mix(cat([x, fourier_coords(...)], 1))`` without the concatenation: (B, 2w, X, Y, Z) -> (B, 2w, X,
+        """``self.mix(cat([x, heads.fourier_coords(...)], 1))`` without the concatenation: (B, 2w, X, Y, Z) -> (B, 2w, X,
         Y, Z). Same math: a GEMM over x's channels plus the features' part, which is separable (each feature
         depends on one axis), so it is three small (2w, size) products broadcast over the grid. On the CPU a 1^3
         Conv3d takes the slow im2col path and the cat copies 36 expanded feature channels: both CNNs' forward +
@@ -106,50 +121,11 @@ class UpsampleCNN(nn.Module):
         for axis, (size, off) in enumerate(zip(x.shape[2:], offset)):
             f = fourier_axis(size, self.coord_features, off, x.device).to(w.dtype)  # (2n, size)
             part = w[:, c + axis * m:c + (axis + 1) * m] @ f  # (2w, size)
-            y = y + part.to(y.dtype).view(1, -1, *_axis_view(axis, size))
+            y = y + part.to(y.dtype).view(1, -1, *axis_view(axis, size))
         return y + self.mix.bias.to(y.dtype).view(1, -1, 1, 1, 1)
 
     def num_params(self) -> int:
         return sum(p.numel() for p in self.parameters())
-
-
-def fourier_periods(n: int) -> list[float]:
-    """The periods P_j = 4 * 2^(j/2) fine voxels, j < n, of the coordinate features."""
-    return [4.0 * 2 ** (j / 2) for j in range(n)]
-
-
-def fourier_features_at(coords: torch.Tensor, n: int) -> torch.Tensor:
-    """:func:`fourier_coords` at N points: fine-voxel indices (N, 3) (absolute) -> (N, 6n) float32, same order."""
-    i = coords.float() + 0.5
-    feats = []
-    for axis in range(3):
-        for p in fourier_periods(n):
-            a = (2 * torch.pi / p) * i[:, axis]
-            feats += [torch.sin(a), torch.cos(a)]
-    return torch.stack(feats, 1)
-
-
-def fourier_axis(size: int, n: int, offset: int = 0, device=None) -> torch.Tensor:
-    """One axis of :func:`fourier_coords`: (2n, size) float32, rows sin, cos of 2 pi (i + offset + 0.5) / P_j."""
-    i = torch.arange(size, dtype=torch.float32, device=device) + offset + 0.5
-    feats = []
-    for p in fourier_periods(n):
-        a = (2 * torch.pi / p) * i
-        feats += [torch.sin(a), torch.cos(a)]
-    return torch.stack(feats)
-
-
-def fourier_coords(shape, n: int, offset=(0, 0, 0), device=None) -> torch.Tensor:
-    """(1, 6n, X, Y, Z) sin/cos of 2 pi (i + 0.5) / P_j per axis, periods P_j = 4 * 2^(j/2) fine voxels (axis x
-    first, then y, z; the channel order :meth:`UpsampleCNN.mix_coords` and the sparse path assume)."""
-    feats = [fourier_axis(size, n, off, device).view(2 * n, *_axis_view(axis, size)).expand(-1, *shape)
-             for axis, (size, off) in enumerate(zip(shape, offset))]
-    return torch.cat(feats)[None]
-
-
-def _axis_view(axis: int, size: int) -> tuple[int, int, int]:
-    """(size, 1, 1), (1, size, 1) or (1, 1, size): a per-axis vector broadcast over a 3D grid."""
-    return tuple(size if a == axis else 1 for a in range(3))
 
 
 def receptive_field_of(layers) -> int:
@@ -227,15 +203,15 @@ class Detailizer(nn.Module):
         self.config = config
         self.G_d = UpsampleCNN(1, 1, config.width, config.leaky_slope, config.coord_features)
         self.G_a = UpsampleCNN(1, config.albedo_channels, config.width, config.leaky_slope, config.coord_features)
-        if config.pos_grid:  # learned positional embedding of the fine voxels (zero init: starts as the plain CNN)
-            g = int(config.pos_grid) // int(config.pos_grid_cell)  # stored texels; _pos upsamples them to pos_grid
-            shape = (g, g, g) if config.pos_grid_mode == "full" else (PLANES[config.pos_grid_mode], g, g)
-            self.pos_density = nn.Parameter(torch.zeros(1, 1, *shape))
-            self.pos_albedo = nn.Parameter(torch.zeros(1, config.albedo_channels, *shape))
+        if config.pos_grid:  # the toy preset's position planes (heads.py item 2); zero init: the plain CNN at first
+            g = int(config.pos_grid) // int(config.pos_grid_cell)  # stored texels, read upsampled to pos_grid
+            self.pos_density = nn.Parameter(torch.zeros(1, 1, len(PLANE_AXES), g, g))
+            self.pos_albedo = nn.Parameter(torch.zeros(1, config.albedo_channels, len(PLANE_AXES), g, g))
         self.metadata: dict = {}
         # Informational only, written after each `detailize` (never read back: with several threads they describe
-        # whichever call finished last): the kernels ("bf16+channels_last" or "fp32"), the coarse crop box
-        # ((x0, x1), (y0, y1), (z0, z1)) or None = the whole grid, and whether the fine layers ran sparsely.
+        # whichever call finished last; the notebooks print them): the kernels ("bf16+channels_last" or "fp32"),
+        # the coarse crop box ((x0, x1), (y0, y1), (z0, z1)) or None = the whole grid, and whether the fine layers
+        # ran sparsely. The same per call: the FastOutput of artdeco_lite.fast.fastpath.run_detailizer.
         self.last_path: str | None = None
         self.last_crop = None
         self.last_sparse: bool | None = None
@@ -245,73 +221,19 @@ class Detailizer(nn.Module):
         """Structure mask v_m (§3.1): (B, 1, k, k, k) -> (B, 1, K, K, K)."""
         return structure_mask_t(v, self.config.factor, self.config.mask_dilate)
 
+    def planes(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The position planes (pos_density (1, 1, 3, g, g), pos_albedo (1, C, 3, g, g)), or None without them."""
+        return (self.pos_density, self.pos_albedo) if self.config.pos_grid else None
+
     def heads(self, v: torch.Tensor, mask: torch.Tensor, offset=(0, 0, 0)) -> tuple[torch.Tensor, torch.Tensor]:
-        """Run both networks and the output activations. v: (B,1,k,k,k) -> density (B,1,K,K,K), albedo (B,3,K,K,K)."""
-        d_logit, a_logit = self.G_d(v, offset).float(), self.G_a(v, offset).float()
-        ix, iy, iz = [torch.arange(n, device=d_logit.device) + int(o) for o, n in zip(offset, d_logit.shape[2:])]
-        idx = (ix[:, None, None], iy[None, :, None], iz[None, None, :])  # absolute fine indices, broadcast to the grid
-        inside = F.interpolate(v.float(), scale_factor=self.config.factor, mode="nearest") if self.config.shell_bias \
-            else None
-        density, albedo = self.activate(d_logit, a_logit, idx, inside)
-        density = density * mask
-        if self.config.solid_interior:
-            density = torch.maximum(density, self.solid_interior(v))
-        return density, albedo
-
-    def activate(self, d_logit: torch.Tensor, a_logit: torch.Tensor, idx, inside: torch.Tensor | None):
-        """The heads after the CNNs, before the mask: position planes, shell bias, activations (§3.1 + issue 11).
-
-        ``d_logit`` (B, 1, *S), ``a_logit`` (B, 3, *S) at the fine voxels with absolute indices ``idx`` = (ix, iy, iz),
-        broadcastable to S (a grid: S = (X, Y, Z); the sparse path: N points, S = (N,)); ``inside`` (B, 1, *S): 1 where
-        the voxel's coarse voxel is occupied (only read with ``shell_bias``). -> density (B, 1, *S), albedo (B, 3, *S).
-        """
+        """Both networks and the heads (:func:`artdeco_lite.heads.compose`) on a grid: v (B, 1, k, k, k) and its
+        mask (B, 1, K, K, K) -> density (B, 1, K, K, K), albedo (B, 3, K, K, K). ``offset``: the fine index of the
+        grid's corner in the whole grid (a crop's), for the heads that read absolute positions."""
         cfg = self.config
-        if cfg.pos_grid:  # wrapped: the grids tile space (k = 32 at pos_grid 64)
-            idx = tuple(i % cfg.pos_grid for i in idx)
-            d_logit = d_logit + self._pos(self.pos_density, idx)
-            a_logit = a_logit + self._pos(self.pos_albedo, idx)
-        if cfg.shell_bias:  # the dilation shell of v_m: fine voxels whose coarse voxel is empty
-            d_logit = d_logit - cfg.shell_bias * (1.0 - inside)
-        act = torch.sigmoid if cfg.density_activation == "sigmoid" else F.softplus
-        return act(d_logit + cfg.density_bias) * cfg.density_scale, torch.sigmoid(a_logit)
-
-    def solid_interior(self, v: torch.Tensor) -> torch.Tensor:
-        """The density floor of ``solid_interior`` (issue 11): (B, 1, k, k, k) -> (B, 1, K, K, K), "full" on the fine
-        voxels deeper than ``solid_interior`` inside the upsampled coarse shape, 0 elsewhere."""
-        r = int(self.config.solid_interior)
-        inner = F.pad(F.interpolate(v.float(), scale_factor=self.config.factor, mode="nearest"), (r,) * 6)
-        # erode by r fine voxels (a (2r+1)^3 cube = r erosions by 3^3), outside = empty: min = -max(-x), separable
-        inner = -dilate_t(-inner, r)[..., r:-r, r:-r, r:-r]
-        full = self.config.density_scale if self.config.density_activation == "sigmoid" else 50.0
-        return full * inner
-
-    def _pos(self, p: torch.Tensor, idx) -> torch.Tensor:
-        """The position grid ``p`` (1, C, G, G, G) or P planes (1, C, P, G, G) (:data:`PLANES`) read at ``idx`` =
-        (ix, iy, iz), long index tensors in [0, G) that broadcast against each other: (X, 1, 1), (1, Y, 1), (1, 1, Z) for a grid
-        -> (1, C, X, Y, Z), or three aligned (N,) vectors for N points -> (1, C, N) (the sparse path).
-        Callers wrap indices modulo G: grids larger than G (k = 32 at pos_grid 64) tile the planes periodically."""
-        ix, iy, iz = idx
-        p = self._texels_to_voxels(p)
-        mode = self.config.pos_grid_mode
-        if mode == "full":
-            return p[:, :, ix, iy, iz]
-        if mode == "sides":  # planes: 0 = (x, z), 1 = (y, z), summed
-            return p[:, :, 0][:, :, ix, iz] + p[:, :, 1][:, :, iy, iz]
-        # planes: 0 = (x, y), 1 = (x, z), 2 = (y, z), summed (a triplane, as in EG3D)
-        return p[:, :, 0][:, :, ix, iy] + p[:, :, 1][:, :, ix, iz] + p[:, :, 2][:, :, iy, iz]
-
-    def _texels_to_voxels(self, p: torch.Tensor) -> torch.Tensor:
-        """Stored grid (1, C, [P,] G/c, G/c[, G/c]) -> (1, C, [P,] G, G[, G]): periodic linear upsampling by the
-        texel size c = ``pos_grid_cell`` (pad one texel by wrapping, interpolate, crop); c = 1 returns ``p``."""
-        c = int(self.config.pos_grid_cell)
-        if c == 1:
-            return p
-        planes = self.config.pos_grid_mode != "full"
-        q = p.flatten(1, 2) if planes else p  # (1, C*P, g, g) or (1, C, g, g, g)
-        q = F.pad(q, (1,) * (2 * (q.dim() - 2)), mode="circular")
-        q = F.interpolate(q, scale_factor=c, mode="bilinear" if planes else "trilinear", align_corners=False)
-        q = q[(..., *[slice(c, -c)] * (q.dim() - 2))]
-        return q.unflatten(1, (p.shape[1], p.shape[2])) if planes else q
+        d_logit, a_logit = self.G_d(v, offset).float(), self.G_a(v, offset).float()
+        idx = grid_index(offset, d_logit.shape[2:], d_logit.device)
+        inside = coarse_inside(v, cfg.factor) if cfg.shell_bias else None
+        return compose(cfg, d_logit, a_logit, idx, mask, inside, solid_floor(cfg, v), self.planes())
 
     def forward(self, v: torch.Tensor) -> DetailizerOutput:
         """v: (B, 1, k, k, k) float occupancy in {0, 1} -> DetailizerOutput (density, albedo, mask) at K = 4k."""
@@ -356,8 +278,6 @@ class Detailizer(nn.Module):
         Thread-safe: one detailizer may serve several threads (an eval-mode detailizer; nothing per call is kept
         on it but the informational ``last_path`` / ``last_crop`` / ``last_sparse``).
         """
-        from .fast import fastpath  # local import: fastpath imports this module's names
-
         device = next(self.parameters()).device
         check_grid_size(np.shape(voxels), max_k=max_k)  # before validate_voxels copies a huge array
         v = torch.from_numpy(validate_voxels(voxels).astype(np.float32))[None, None].to(device)
@@ -365,7 +285,7 @@ class Detailizer(nn.Module):
         if was_training:  # (the shipped detailizers load in eval mode: no mode flip shared between threads)
             self.eval()
         try:
-            out = fastpath.run_detailizer(self, v, fast=fast, crop=crop, sparse=sparse)
+            out = run_detailizer(self, v, fast=fast, crop=crop, sparse=sparse)
         finally:
             if was_training:
                 self.train()
@@ -401,7 +321,20 @@ class Detailizer(nn.Module):
         payload = torch.load(os.fspath(path), map_location=map_location, weights_only=True)
         if not isinstance(payload, dict) or not {"config", "state_dict"} <= payload.keys():
             raise ValueError(f"{path} is not a Detailizer checkpoint (expected keys config, state_dict, metadata)")
-        model = cls(DetailizerConfig(**payload["config"]))
+        model = cls(DetailizerConfig(**_known_config(payload["config"])))
         model.load_state_dict(payload["state_dict"])
         model.metadata = dict(payload.get("metadata", {}))
         return model
+
+
+def _known_config(recorded: dict) -> dict:
+    """A checkpoint's recorded config with a retired key dropped: ``pos_grid_mode`` (the position planes are always
+    a triplane) loads where it records "triplane", the only mode shipped; "full" / "sides" are a clear error."""
+    out = dict(recorded)
+    if "pos_grid_mode" in {f.name for f in dataclasses.fields(DetailizerConfig)}:  # until the field is removed
+        return out
+    mode = out.pop("pos_grid_mode", "triplane")
+    if mode != "triplane":
+        raise ValueError(f"pos_grid_mode={mode!r} is retired (position planes are always a triplane; the "
+                         f"other modes were last in commit {RETIRED_IN})")
+    return out

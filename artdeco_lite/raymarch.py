@@ -1,14 +1,13 @@
 """Packed-sample ray marching: the renderer's empty-space-skipping path (``render(..., skip_empty=True)``, §3.2).
 
 Same samples and the same sums as the dense reference marcher in :mod:`artdeco_lite.render` (every sample of
-every ray, ``F.grid_sample``), so the same picture and gradients up to float rounding (tests: 1e-5):
+every ray), so the same picture and gradients up to float rounding (tests: 1e-5):
 
+* :func:`sample_grid` -- the one trilinear lookup both marchers use (``F.grid_sample``, ``align_corners=False``:
+  voxel centres at -1 + (i + 1/2) 2 / K, the convention of :mod:`artdeco_lite.voxels`), at world points (x, y, z).
 * :func:`cell_occupancy` -- a sample at voxel coordinates u = (p + 1) K / 2 reads the 2^3 voxels
   floor(u - 1/2) + {0, 1}^3 (its trilinear *cell*). A cell none of whose voxels is occupied gives sigma = 0
   exactly, so its samples are dropped (an exact test; tighter than "nearest voxel in the dilated occupancy").
-* :class:`TrilinearSample` -- an autograd Function: the 8 corner rows and weights of each sample are computed
-  once; the forward is a sparse (N x M, 8 non-zeros per row) times dense (M x C) product, the backward its
-  transpose as one ``index_add_`` into the (zero-padded) grid's rows.
 * :class:`CompositePacked` -- alpha compositing over the kept samples of all rays at once (packed ray-major),
   with the backward written out analytically (no autograd graph of cumsum/exp/index_add nodes):
   w_i = T_i a_i, T_i = exp(-sum_{j<i} s_j), a_i = 1 - exp(-s_i), s_i = sigma_i delta;
@@ -21,14 +20,12 @@ packed samples (long rays stay exact).
 from __future__ import annotations
 
 import itertools
-import warnings
 
 import torch
 import torch.nn.functional as F
 
-__all__ = ["ray_box_intersect", "cell_occupancy", "corner_rows", "TrilinearSample", "trilinear", "CompositePacked", "march_packed"]
+__all__ = ["ray_box_intersect", "sample_grid", "cell_occupancy", "CompositePacked", "march_packed"]
 
-SAMPLER = "grid_sample"  # or "function" (TrilinearSample); both exact; grid_sample measured faster on CPU
 _CORNERS = list(itertools.product((0, 1), repeat=3))  # (dx, dy, dz), x outermost
 
 
@@ -52,12 +49,24 @@ def ray_box_intersect(origins, dirs, lo=-1.0, hi=1.0):
     return near, far, far > near
 
 
+def sample_grid(grid: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """Trilinear sample of one shape's grid at world points, zero outside the [-1, 1]^3 box.
+
+    grid : (C, K, K, K) indexed [c, x, y, z]; pts : (N, 3) world points in (x, y, z) order. Returns (N, C).
+    ``grid_sample`` reads coordinates[..., 0] along the last array axis (W = our z) and [..., 2] along D (our x),
+    so the points go in flipped to (z, y, x); ``align_corners=False`` puts voxel centres at -1 + (i + 0.5) 2 / K.
+    """
+    out = F.grid_sample(grid[None], pts.flip(-1).reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="zeros",
+                        align_corners=False)
+    return out.reshape(grid.shape[0], -1).T
+
+
 def cell_occupancy(occ: torch.Tensor) -> torch.Tensor:
     """(K, K, K) bool occupancy -> (K+2, K+2, K+2) bool: entry c (c in [0, K]^3) is True where any of the voxels
     c - 1 + {0, 1}^3 inside the grid is occupied, i.e. where a sample whose trilinear cell is c can be non-zero.
 
-    Indexed like the zero-padded grid (voxel v at v + 1), so a cell's entry sits at the row of its first corner
-    (see :func:`corner_rows`); the last index of each axis is always False."""
+    Indexed like the zero-padded grid (voxel v at v + 1), so a cell's entry sits at the index of its first corner
+    floor(u - 1/2) + 1; the last index of each axis is always False."""
     K = occ.shape[-1]
     p = F.pad(occ[None, None].to(torch.uint8), (1,) * 6)[0, 0].bool()  # (K+2)^3, voxel v at v + 1
     cell = torch.zeros_like(p)
@@ -65,72 +74,6 @@ def cell_occupancy(occ: torch.Tensor) -> torch.Tensor:
     for dx, dy, dz in _CORNERS:
         core |= p[dx:dx + K + 1, dy:dy + K + 1, dz:dz + K + 1]
     return cell
-
-
-def corner_rows(pts: torch.Tensor, K: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Trilinear corners of world points (x, y, z) in a K^3 grid (voxel centres at -1 + (i + 1/2) 2 / K, the
-    ``grid_sample(align_corners=False)`` convention), as rows of the zero-padded (K+2)^3 grid flattened x-major.
-
-    pts : (N, 3). Returns idx (N, 8) long (corner order :data:`_CORNERS`) and weights (N, 8), same dtype."""
-    P = K + 2
-    u = (pts.T.clamp(-1.0, 1.0) * (K / 2)).add_(K / 2 - 0.5)  # (3, N): u - 1/2 in voxel units
-    base = u.floor()
-    f = u - base  # (3, N) fractional position inside the cell
-    b = base.to(torch.long).add_(1)  # padded index of the first corner, in [0, K]
-    first = (b[0] * P + b[1]) * P + b[2]
-    off = torch.tensor([(dx * P + dy) * P + dz for dx, dy, dz in _CORNERS], device=pts.device)
-    wx, wy, wz = (torch.stack([1.0 - f[i], f[i]]) for i in range(3))  # (2, N) each
-    w = (wx[:, None, :] * wy[None, :, :]).reshape(4, 1, -1) * wz[None]  # (4, 2, N) -> corners x-major
-    return first[:, None] + off, w.reshape(8, -1).T.contiguous()
-
-
-def _spmm(idx, w, table):
-    """sum_k w[n, k] table[idx[n, k]]: a CSR (N x M) times dense (M x C) product (8 non-zeros per row)."""
-    N = idx.shape[0]
-    crow = torch.arange(0, 8 * N + 1, 8, device=idx.device)
-    with warnings.catch_warnings():  # "sparse CSR support is in beta"
-        warnings.simplefilter("ignore")
-        a = torch.sparse_csr_tensor(crow, idx.reshape(-1), w.reshape(-1), (N, table.shape[0]))
-        return a @ table
-
-
-class TrilinearSample(torch.autograd.Function):
-    """out (N, C) = sum_k w[n, k] table[idx[n, k]]; differentiable wrt ``table`` (M, C) only.
-
-    Backward: grad_table[idx[n, k]] += w[n, k] grad_out[n] (one ``index_add_``), instead of ``grid_sample``'s
-    backward that recomputes the corners and weights."""
-
-    @staticmethod
-    def forward(ctx, table, idx, w):
-        ctx.save_for_backward(idx, w)
-        ctx.rows = table.shape[0]
-        return _spmm(idx, w, table)
-
-    @staticmethod
-    def backward(ctx, g):
-        idx, w = ctx.saved_tensors
-        flat = idx.reshape(-1)
-        grad = g.new_zeros(g.shape[1], ctx.rows)
-        for c in range(g.shape[1]):  # one 1-D index_add per channel (faster than 2-D rows of C on CPU)
-            grad[c].index_add_(0, flat, (w * g[:, c, None]).reshape(-1))
-        return grad.T, None, None
-
-
-def trilinear(grid: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-    """Trilinear sample of grid (C, K, K, K) [c, x, y, z] at world points (N, 3) (x, y, z), zero outside -> (N, C).
-
-    Same values as ``render.sample_grid`` (``grid_sample``), through :class:`TrilinearSample`."""
-    C, K = grid.shape[0], grid.shape[-1]
-    table = F.pad(grid, (1,) * 6).permute(1, 2, 3, 0).reshape(-1, C)  # ((K+2)^3, C), zero border
-    idx, w = corner_rows(pts, K)
-    return TrilinearSample.apply(table, idx, w.to(grid.dtype))
-
-
-def _grid_sample(grid, pts):
-    """``F.grid_sample`` at world points (x, y, z) (it reads coordinates in (z, y, x) order) -> (N, C)."""
-    out = F.grid_sample(grid[None], pts.flip(-1).reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="zeros",
-                        align_corners=False)
-    return out.reshape(grid.shape[0], -1).T
 
 
 class CompositePacked(torch.autograd.Function):
@@ -225,7 +168,7 @@ def march_packed(grid, o, d, jitter, n_samples, occ, chunk):
     n_r, jit_r, lo_r, delta_r = per_ray.unbind(1)
     t = n_r + ((lo_r + step) + jit_r) * delta_r
     pts = torch.addcmul(o[idx].index_select(0, ray), t[:, None], d[idx].index_select(0, ray))
-    vals = trilinear(grid, pts) if SAMPLER == "function" else _grid_sample(grid, pts)  # (N, C)
+    vals = sample_grid(grid, pts)  # (N, C)
     color = vals[:, 1:]
     op, rgb, dep = CompositePacked.apply(vals[:, 0] * delta_r, color, t, ray, idx.shape[0])
     out_op = grid.new_zeros(R).index_copy(0, idx, op)

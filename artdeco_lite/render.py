@@ -34,10 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from .cameras import Cameras, get_rays
-from .raymarch import march_packed, ray_box_intersect
+from .raymarch import march_packed, ray_box_intersect, sample_grid
 
 __all__ = ["RenderOutput", "render", "render_coarse_opacity", "ray_box_intersect", "sample_grid",
            "composite"]
@@ -57,22 +56,6 @@ class RenderOutput:
 
 
 # --------------------------------------------------------------------------- building blocks
-def sample_grid(grid: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-    """Trilinear sample of one shape's grid at world points.
-
-    grid : (C, K, K, K) indexed [c, x, y, z]; pts : (N, 3) world (x, y, z). Returns (N, C), zero outside.
-    """
-    return _sample_zyx(grid, pts.flip(-1))
-
-
-def _sample_zyx(grid, pts_zyx):
-    # grid_sample reads coords[..., 0] along the last array axis (W = our z) and coords[..., 2] along D (our x),
-    # so points are passed in (z, y, x) order; align_corners=False puts voxel centres at -1 + (i + 0.5) 2 / K.
-    out = F.grid_sample(grid[None], pts_zyx.reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="zeros",
-                        align_corners=False)
-    return out.reshape(grid.shape[0], -1).T
-
-
 def composite(sigma, delta, color=None, t=None):
     """Alpha compositing along the last axis (the discrete volume-rendering equation).
 
@@ -137,7 +120,7 @@ def _background(background, V, H, W, generator, like):
 
 # --------------------------------------------------------------------------- per-shape marchers
 def _march_dense(grid, o, d, jitter, n_samples, chunk):
-    """Reference path: every sample of every ray. grid (C,K,K,K); o, d (R,3) in (z,y,x) order; jitter (R,).
+    """Reference path: every sample of every ray. grid (C,K,K,K) [c, x, y, z]; o, d (R,3) in (x,y,z); jitter (R,).
 
     Returns opacity (R,), rgb (R,3) or None, depth (R,)."""
     C = grid.shape[0]
@@ -150,7 +133,7 @@ def _march_dense(grid, o, d, jitter, n_samples, chunk):
         delta = (far[sl, None] - n0).clamp(min=0.0) / n_samples  # (Rc, 1) bin width; 0 for rays that miss
         t = n0 + (steps + jitter[sl, None]) * delta  # (Rc, S) sample distances
         pts = o[sl, None] + t[..., None] * d[sl, None]  # (Rc, S, 3)
-        vals = _sample_zyx(grid, pts.reshape(-1, 3)).reshape(*t.shape, C)
+        vals = sample_grid(grid, pts.reshape(-1, 3)).reshape(*t.shape, C)
         _, op, rgb, dep = composite(vals[..., 0], delta, vals[..., 1:] if C > 1 else None, t)
         ops.append(op), rgbs.append(rgb), depths.append(dep)
     return torch.cat(ops), (torch.cat(rgbs) if C > 1 else None), torch.cat(depths)
@@ -173,8 +156,7 @@ def _render_grids(grid, cameras, H, W, n_samples, stratified, generator, occupan
     else:
         jitter = torch.full((B, o.shape[1]), 0.5, dtype=o.dtype, device=o.device)
     occ = (grid[:, 0].detach() > 0 if occupancy is None else occupancy) if skip_empty else None
-    # the dense reference passes rays in (z, y, x) order, the order grid_sample reads coordinates in
-    res = [_march_dense(grid[b], o[b].flip(-1), d[b].flip(-1), jitter[b], n_samples, chunk) if occ is None else
+    res = [_march_dense(grid[b], o[b], d[b], jitter[b], n_samples, chunk) if occ is None else
            march_packed(grid[b], o[b], d[b], jitter[b], n_samples, occ[b], chunk) for b in range(B)]
     opacity = torch.cat([r[0] for r in res]).reshape(V, 1, H, W)
     depth = torch.cat([r[2] for r in res]).reshape(V, 1, H, W)

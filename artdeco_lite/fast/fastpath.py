@@ -37,6 +37,7 @@ import torch
 import torch.nn.functional as F
 
 from .sparse_cnn import SparsePlan, sparse_forward, sparse_plan
+from ..heads import compose, solid_floor
 from ..voxels import dilate_t, downsample_max_t
 
 __all__ = ["BF16_PATH", "FP32_PATH", "bf16_disabled", "bf16_is_fast", "choose_path", "describe", "measured_peak",
@@ -211,15 +212,21 @@ def plan_on(need: torch.Tensor, device) -> SparsePlan:
 
 def paste_heads(model, density: torch.Tensor, albedo: torch.Tensor, plan: SparsePlan, d: torch.Tensor,
                 a: torch.Tensor, v_in: torch.Tensor, m_in: torch.Tensor, offset) -> None:
-    """The heads (``Detailizer.activate``) at the plan's outputs, written into the whole-grid fields in place.
+    """The heads (:func:`artdeco_lite.heads.compose`) at the plan's outputs, written into the whole-grid fields.
 
-    ``density`` (1, 1, K, K, K), ``albedo`` (1, C, K, K, K); ``d`` (N, 1), ``a`` (N, C) pre-activation outputs at
-    ``plan.out`` (crop-local fine indices); ``v_in`` (1, 1, a, b, c) / ``m_in`` the crop's occupancy and mask;
-    ``offset`` the crop's corner in fine voxels. v_d = G_d(v) * v_m: zero outside the mask."""
+    ``density`` (1, 1, K, K, K), ``albedo`` (1, C, K, K, K), both zero at the plan's outputs so far, written in
+    place; ``d`` (N, 1), ``a`` (N, C) pre-activation outputs at ``plan.out`` (crop-local fine indices); ``v_in``
+    (1, 1, a, b, c) / ``m_in`` (1, 1, 4a, 4b, 4c) the crop's occupancy and mask; ``offset`` the crop's corner in
+    fine voxels. The solid floor is computed on the crop and read at the same points: it is non-zero only inside
+    the upsampled coarse shape, which the plan's outputs (the mask and one voxel around it) cover."""
+    cfg = model.config
+    local = tuple(plan.out.T)  # crop-local fine indices of the N outputs
     p = tuple((plan.out + plan.out.new_tensor(offset)).T)  # absolute fine indices
-    inside = v_in[0, 0][tuple((plan.out // model.config.factor).T)].float()[None, None]  # (1, 1, N): coarse occupied
-    dens, alb = model.activate(d.T[None], a.T[None], p, inside)  # (1, C, N)
-    density[0, 0][p] = dens[0, 0] * m_in[0, 0][tuple(plan.out.T)]
+    inside = v_in[0, 0][tuple((plan.out // cfg.factor).T)].float()[None, None]  # (1, 1, N): coarse occupied
+    floor = solid_floor(cfg, v_in)
+    dens, alb = compose(cfg, d.T[None], a.T[None], p, m_in[0, 0][local][None, None], inside,
+                        None if floor is None else floor[0, 0][local][None, None], model.planes())  # (1, C, N)
+    density[0, 0][p] = dens[0, 0]
     albedo[0].permute(1, 2, 3, 0)[p] = alb[0].T
 
 
@@ -271,8 +278,6 @@ def run_detailizer(model, v: torch.Tensor, fast: bool | None = None, crop: bool 
         offset = (f * x0, f * y0, f * z0)
         d, a = [sparse_forward(net, v_in, plan, dtype, offset=offset) for net in (model.G_d, model.G_a)]
         paste_heads(model, density, albedo, plan, d, a, v_in, m_in, offset)
-        if model.config.solid_interior:  # a dense floor, inside the upsampled coarse shape only (so in the mask)
-            density[window] = torch.maximum(density[window], model.solid_interior(v_in))
         return FastOutput(density, albedo, path, used, sparse)
     with _kernels(model, path):  # dense forward (on the crop): heads casts the logits to float
         d, a = model.heads(v_in.contiguous(memory_format=torch.channels_last_3d if path == BF16_PATH

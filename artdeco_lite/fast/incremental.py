@@ -12,8 +12,8 @@ of both networks on the whole k^3 grid and the last fields, and on a new grid
   as the full forward pads);
 * recomputes the fine layers (:func:`~artdeco_lite.fast.sparse_cnn.fine_forward`, the sparse path) only at the
   wanted outputs within D grown by the receptive field, on a sub-crop 3 coarse voxels larger (the fine layers
-  read < 2 coarse voxels around an output), and pastes them, with the heads and the solid-interior floor, into
-  the cached fields.
+  read < 2 coarse voxels around an output), and pastes them, with the heads
+  (:func:`~artdeco_lite.fast.fastpath.paste_heads`, :func:`artdeco_lite.heads.compose`), into the cached fields.
 
 The result equals ``Detailizer.detailize`` (the sparse path) at every voxel to float rounding
 (``tests/test_incremental.py``). Departure from the paper: none (the paper's editor re-runs the network; this is an
@@ -25,10 +25,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..networks import COARSE_DILATIONS
 from ..voxels import MAX_K, check_grid_size, validate_voxels
 from .fastpath import BF16_PATH, FP32_PATH, choose_path, paste_heads, plan_on, wanted_outputs
-from .sparse_cnn import as_kernel_input, coarse_features, coarse_layer, fine_forward
+from .sparse_cnn import as_kernel_input, coarse_features, coarse_layer, fine_forward, split_layers
 
 __all__ = ["IncrementalDetailizer", "change_boxes"]
 
@@ -121,7 +120,7 @@ class IncrementalDetailizer:
         for net, layers in zip((self.model.G_d, self.model.G_a), self._hs):  # coarse layers: on D + their dilations
             prev = as_kernel_input(v, dtype)
             grown = boxes
-            for i, d in enumerate(COARSE_DILATIONS):
+            for i, d in enumerate(m.dilation[0] for m in split_layers(net)[0]):
                 grown = [_grow(b, d, k) for b in grown]
                 for region in grown:  # (overlaps are computed twice, from the same inputs: the same values)
                     src = _grow(region, d, k)  # what the layer reads, clipped; zeros where clipped (padding=d)
@@ -153,16 +152,11 @@ class IncrementalDetailizer:
         for r in regions:
             self._density[_window(r, f)] = 0
             self._albedo[_window(r, f)] = 0
-        if need.any():
+        if need.any():  # (the solid floor, an erosion by r fine voxels of the sub-crop, is exact inside its margin)
             plan = plan_on(need, v.device)
             d, a = [fine_forward(net, layers[-1][_window(sub)], plan, dtype, offset=offset)
                     for net, layers in zip((model.G_d, model.G_a), self._hs)]
             paste_heads(model, self._density, self._albedo, plan, d, a, v_sub, m_sub, offset)
-        if model.config.solid_interior:  # the dense floor (an erosion by 2 fine voxels: exact inside the margin)
-            floor = model.solid_interior(v_sub)
-            for r, sl in zip(regions, local):
-                win = _window(r, f)
-                self._density[win] = torch.maximum(self._density[win], floor[(...,) + sl])
 
 
 def change_boxes(changed: np.ndarray, rf: int) -> list:

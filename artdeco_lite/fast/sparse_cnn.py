@@ -24,11 +24,11 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F
 
-from ..networks import fourier_features_at
+from ..heads import fourier_features_at
 from ..voxels import dilate_t
 
-__all__ = ["SparsePlan", "sparse_plan", "sparse_forward", "as_kernel_input", "coarse_features", "coarse_layer",
-           "fine_forward", "layer_macs"]
+__all__ = ["SparsePlan", "sparse_plan", "sparse_forward", "split_layers", "as_kernel_input", "coarse_features",
+           "coarse_layer", "fine_forward", "layer_macs"]
 
 _TAPS2 = torch.tensor([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)])  # {0,1}^3, x outermost
 _TAPS3 = torch.tensor([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1)])  # 3^3 offsets
@@ -134,32 +134,51 @@ def _gemm(rows: torch.Tensor, idx: torch.Tensor, weight: torch.Tensor, bias: tor
     return out
 
 
-def _prepared(net, dtype: torch.dtype) -> list:
-    """The weights in the dtype and layouts the sparse forward uses, cached on ``net`` until a parameter changes.
+def split_layers(net) -> tuple[list, list]:
+    """``net.layers`` as (coarse convs, fine layers): the coarse ones are those before the first transposed conv
+    (five in the official layout); the fine ones must be the two x2 stages (ConvT 4^3 s2, Conv 3^3) x 2 this
+    module's plan is written for."""
+    layers = list(net.layers)
+    n = next(i for i, m in enumerate(layers) if isinstance(m, torch.nn.ConvTranspose3d))
+    kinds = [type(m).__name__ for m in layers[n:]]
+    if kinds != ["ConvTranspose3d", "Conv3d"] * 2:
+        raise ValueError(f"the sparse path evaluates two x2 stages (ConvTranspose3d, Conv3d) x 2; got {kinds}")
+    return layers[:n], layers[n:]
 
-    Coarse convs: (weight, bias) channels_last_3d; fine layers: GEMM matrices (rows (tap, C_in), as _TAPS2/_TAPS3).
-    """
+
+class _Prepared(NamedTuple):
+    """The weights in the sparse forward's dtype and layouts (:func:`_prepared`)."""
+
+    coarse: list  # (weight, bias) per coarse conv, channels_last_3d for bf16
+    fine: list  # (matrix, bias) of the three GEMM layers: convT, conv 3^3, convT (rows (tap, C_in))
+    last: tuple  # the last conv as (C_in, 27 C_out) per-tap matrix, float32 bias
+    mix: tuple | None  # the coordinate features' 1^3 mix after the last convT (a GEMM), or None
+
+
+def _prepared(net, dtype: torch.dtype) -> _Prepared:
+    """The weights in the dtype and layouts the sparse forward uses, cached on ``net`` until a parameter changes."""
     key = (dtype, tuple((p.data_ptr(), p._version) for p in net.parameters()))
     cached = net.__dict__.get("_fastpath_weights")
     if cached is not None and cached[0] == key:
         return cached[1]
     fmt = torch.channels_last_3d if dtype == torch.bfloat16 else torch.contiguous_format
+    coarse, (convT_a, conv, convT_b, last) = split_layers(net)
     with torch.no_grad():
-        prep = [(m.weight.to(dtype).contiguous(memory_format=fmt), m.bias.to(dtype)) for m in net.layers[:5]]
-        convT5, conv6, convT7, conv8 = net.layers[5:]
-        prep.append(_convT_matrix(convT5))
-        prep.append((conv6.weight.permute(2, 3, 4, 1, 0).reshape(-1, conv6.out_channels), conv6.bias))
-        prep.append(_convT_matrix(convT7))
-        prep.append((conv8.weight.permute(1, 2, 3, 4, 0).reshape(conv8.in_channels, -1), conv8.bias.float()))
-        prep[5:] = [(w.to(dtype).contiguous(), b.to(dtype) if i < 3 else b) for i, (w, b) in enumerate(prep[5:])]
-        if net.mix is not None:  # the coordinate features' 1^3 mix after layer 7 (issue 11), as a GEMM
-            prep.append((net.mix.weight[:, :, 0, 0, 0].T.to(dtype).contiguous(), net.mix.bias.to(dtype)))
+        fine = [_convT_matrix(convT_a), (conv.weight.permute(2, 3, 4, 1, 0).reshape(-1, conv.out_channels), conv.bias),
+                _convT_matrix(convT_b)]
+        prep = _Prepared(
+            coarse=[(m.weight.to(dtype).contiguous(memory_format=fmt), m.bias.to(dtype)) for m in coarse],
+            fine=[(w.to(dtype).contiguous(), b.to(dtype)) for w, b in fine],
+            last=(last.weight.permute(1, 2, 3, 4, 0).reshape(last.in_channels, -1).to(dtype).contiguous(),
+                  last.bias.float()),
+            mix=None if net.mix is None else  # the coordinate features (toy preset), see UpsampleCNN.forward
+            (net.mix.weight[:, :, 0, 0, 0].T.to(dtype).contiguous(), net.mix.bias.to(dtype)))
     net.__dict__["_fastpath_weights"] = (key, prep)
     return prep
 
 
 def layer_macs(net, coarse_shape, plan: SparsePlan | None = None) -> list[int]:
-    """Multiply-accumulates of each of the nine layers of ``net`` on a coarse grid of ``coarse_shape`` (a, b, c).
+    """Multiply-accumulates of each layer of ``net`` (nine in the official layout) on a coarse grid of ``coarse_shape`` (a, b, c).
 
     ``plan=None``: the dense forward (every output voxel; a 4^3 stride-2 transposed conv counts the 8 taps that
     reach each output, a 3^3 conv 27). With a plan: what :func:`sparse_forward` computes (the coarse convs dense,
@@ -168,12 +187,9 @@ def layer_macs(net, coarse_shape, plan: SparsePlan | None = None) -> list[int]:
     n = 1
     for d in coarse_shape:
         n *= int(d)
-    convs = list(net.layers)
-    macs = [n * 27 * m.in_channels * m.out_channels for m in convs[:5]]
-    (c5i, c5o), (c6,), (c7i, c7o), (c8i, c8o) = ((convs[5].in_channels, convs[5].out_channels),
-                                                 (convs[6].out_channels,),
-                                                 (convs[7].in_channels, convs[7].out_channels),
-                                                 (convs[8].in_channels, convs[8].out_channels))
+    coarse, fine = split_layers(net)
+    macs = [n * 27 * m.in_channels * m.out_channels for m in coarse]
+    (c5i, c5o), (c6, _), (c7i, c7o), (c8i, c8o) = ((m.in_channels, m.out_channels) for m in fine)
     if plan is None:
         return macs + [8 * n * 8 * c5i * c5o, 8 * n * 27 * c6 * c6, 64 * n * 8 * c7i * c7o, 64 * n * 27 * c8i * c8o]
     return macs + [len(plan.idx5) * 64 * c5i * c5o, len(plan.idx6) * 27 * c6 * c6, len(plan.idx7) * 64 * c7i * c7o,
@@ -198,11 +214,11 @@ def sparse_forward(net, v: torch.Tensor, plan: SparsePlan, dtype: torch.dtype, l
 
 
 def coarse_features(net, v: torch.Tensor, dtype: torch.dtype, lap=None, keep: bool = False) -> list:
-    """The five coarse convs (dilations 1,2,2,1,1) on ``v`` (1, 1, a, b, c): [layer 4's output (1, 8w, a, b, c)], or
-    with ``keep`` all five outputs (the incremental editor caches them). ``lap`` as in :func:`sparse_forward`."""
+    """The coarse convs (official: five, dilations 1,2,2,1,1) on ``v`` (1, 1, a, b, c): [the last one's output
+    (1, 8w, a, b, c)], or with ``keep`` all their outputs (the incremental editor caches them). ``lap`` as in :func:`sparse_forward`."""
     lap = lap or (lambda i: None)
     h, kept = as_kernel_input(v, dtype), []
-    for i in range(5):
+    for i in range(len(_prepared(net, dtype).coarse)):
         h = coarse_layer(net, i, h, dtype)
         if keep:
             kept.append(h)
@@ -217,37 +233,44 @@ def as_kernel_input(v: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
 
 
 def coarse_layer(net, i: int, h: torch.Tensor, dtype: torch.dtype, padding: bool = True) -> torch.Tensor:
-    """Coarse conv ``i`` (0..4) + LeakyReLU on ``h`` (1, C, a, b, c). ``padding=False``: a "valid" conv, the output
+    """Coarse conv ``i`` (0..4 in the official layout) + LeakyReLU on ``h`` (1, C, a, b, c). ``padding=False``: a "valid" conv, the output
     shrinks by the dilation on each side (the incremental editor pads the whole grid itself, then takes slices)."""
-    layer, (w, b) = net.layers[i], _prepared(net, dtype)[i]
+    layer, (w, b) = net.layers[i], _prepared(net, dtype).coarse[i]
     return F.leaky_relu_(F.conv3d(h, w, b, padding=layer.padding if padding else 0, dilation=layer.dilation),
                          net.slope)
 
 
 def fine_forward(net, h: torch.Tensor, plan: SparsePlan, dtype: torch.dtype, lap=None,
                  offset=(0, 0, 0)) -> torch.Tensor:
-    """Layers 5-8 of :func:`sparse_forward` from the coarse features ``h`` (1, 8w, a, b, c) (layer 4's output on the
-    crop the plan was built for) -> (N8, C_out) float32 pre-activation outputs at ``plan.out``."""
+    """The fine layers of :func:`sparse_forward` from the coarse features ``h`` (1, 8w, a, b, c) (the last coarse
+    conv's output on the crop the plan was built for) -> (N8, C_out) float32 pre-activation outputs at ``plan.out``.
+    Layers are numbered as in ``net.layers`` (5..8 in the official layout) for ``lap``."""
     lap = lap or (lambda i: None)
     prep = _prepared(net, dtype)
+    first = len(prep.coarse)  # index of the first fine layer in net.layers
     rows = h[0].permute(1, 2, 3, 0).reshape(-1, h.shape[1])  # (k^3, 8w): a view for channels_last
     rows = torch.cat([rows, rows.new_zeros(1, rows.shape[1])])
-    for i, idx, (w, b) in zip((5, 6, 7), (plan.idx5, plan.idx6, plan.idx7), prep[5:8]):
+    for i, (idx, (w, b)) in enumerate(zip((plan.idx5, plan.idx6, plan.idx7), prep.fine), first):
         rows = _gemm(rows, idx, w, b, net.slope)
         if idx.shape[1] == 8:  # transposed conv: a dual cell's row holds its 8 output voxels
             rows = rows.view(-1, w.shape[1] // 8)
-        if i == 7 and net.mix is not None:  # UpsampleCNN.forward: cat(x, fourier) -> 1^3 mix -> LeakyReLU
-            n7 = len(plan.fine7)
-            ff = fourier_features_at(plan.fine7 + plan.fine7.new_tensor(offset), net.coord_features).to(dtype)
-            mixed = _gemm(torch.cat([rows[:n7], ff], 1), torch.arange(n7, device=rows.device)[:, None], *prep[9],
-                          net.slope)
-            rows = torch.cat([mixed[:n7], rows.new_zeros(len(rows) - n7, mixed.shape[1])])  # padding rows stay 0
+        if idx is plan.idx7 and prep.mix is not None:  # after the last x2 stage, as UpsampleCNN.forward:
+            rows = _mix_coords(rows, plan, prep.mix, net, dtype, offset)  # cat(x, fourier) -> 1^3 mix -> LeakyReLU
         lap(i)
     # last conv (C_out = 1 or 3) in scatter form: contrib[r, tap] = W_tap x_r, out[p] = sum_tap contrib[row(p+tap), tap]
-    w, b = prep[8]
+    w, b = prep.last
     c_out = w.shape[1] // 27
     contrib = (rows @ w).view(-1, c_out).T.contiguous()  # (C_out, rows * 27): 1-D gathers, not rows of 1-3
     idx8 = plan.idx8.view(-1)
     out = torch.stack([c.index_select(0, idx8).view(-1, 27).float().sum(1) for c in contrib], 1) + b
-    lap(8)
+    lap(first + 3)
     return out
+
+
+def _mix_coords(rows: torch.Tensor, plan: SparsePlan, mix: tuple, net, dtype: torch.dtype, offset) -> torch.Tensor:
+    """The coordinate features' 1^3 mix on the last transposed conv's rows (8 N7 + padding, 2w): the features at the
+    rows' absolute voxels (``plan.fine7`` + ``offset``), one GEMM, LeakyReLU; the padding rows stay zero."""
+    n7 = len(plan.fine7)
+    ff = fourier_features_at(plan.fine7 + plan.fine7.new_tensor(offset), net.coord_features).to(dtype)
+    mixed = _gemm(torch.cat([rows[:n7], ff], 1), torch.arange(n7, device=rows.device)[:, None], *mix, net.slope)
+    return torch.cat([mixed[:n7], rows.new_zeros(len(rows) - n7, mixed.shape[1])])
