@@ -148,7 +148,7 @@ def test_auto_follows_cpu_detection(monkeypatch):
 
 @pytest.mark.parametrize("sparse", [False, True])
 def test_one_detailizer_shared_by_two_threads_returns_each_thread_its_own_shape(model, sparse):
-    """Issue 13 item 3: no per-call state on the model (it once kept the crop box in ``model.last_crop``)."""
+    """Nothing per call is read back from the model (the crop box, the path: per-call locals; last_* are only written)."""
     import threading
 
     from artdeco_lite.toy.shapes import make_shape
@@ -179,15 +179,15 @@ def test_one_detailizer_shared_by_two_threads_returns_each_thread_its_own_shape(
         assert len(got) == 15 and not wrong, f"{name}: calls {wrong} of 15 differ from the single-thread result"
 
 
-@pytest.mark.parametrize("mode,cell", [("triplane", 1), ("full", 1), ("triplane", 2), ("full", 4), ("sides", 2)])
-def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(mode, cell):
-    """The issue-11 heads (position planes, coordinate features, bounded density, solid interior, shell bias) use
+@pytest.mark.parametrize("cell", [1, 2, 4])
+def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(cell):
+    """The toy preset's heads (position planes, coordinate features, bounded density, solid interior, shell bias) use
     absolute fine-voxel coordinates: the crop passes its offset, so cropped == whole grid inside the mask, and a
     grid larger than the planes (k = 32 at pos_grid 64) tiles them instead of failing; the sparse fine layers
     (coordinate features at the rows' absolute voxels, planes gathered per point, the dense interior floor)
     equal the dense crop inside the mask, in fp32 to rounding and in bf16 to its rounding."""
     torch.manual_seed(0)
-    m = Detailizer(width=4, mask_dilate="fine", pos_grid=64, pos_grid_mode=mode, pos_grid_cell=cell, coord_features=3,
+    m = Detailizer(width=4, mask_dilate="fine", pos_grid=64, pos_grid_cell=cell, coord_features=3,
                    density_activation="sigmoid", density_scale=50.0, density_bias=3.0, solid_interior=2,
                    shell_bias=6.0).eval()
     with torch.no_grad():

@@ -4,6 +4,7 @@ import pytest
 import torch
 import torch.nn as nn
 
+from artdeco_lite import heads
 from artdeco_lite.networks import Detailizer, DetailizerConfig, UpsampleCNN, receptive_field_of
 from artdeco_lite.voxels import structure_mask
 
@@ -155,72 +156,121 @@ def test_gradient_reaches_both_networks():
             assert p.grad is not None and p.grad.abs().sum() > 0, name
 
 
-@pytest.mark.parametrize("mode", ["triplane", "full", "sides"])
-def test_position_texels_upsample_periodically_and_smoothly(mode):
-    """pos_grid_cell = c stores (G/c)-sided grids and reads them linearly upsampled to G (issue 11: no detail finer
-    than c voxels). Constant texels give a constant field; the field is periodic with period G (the grids tile
-    space); neighbouring voxels differ by at most 1/c of the largest texel step; c = 1 reads the texels as they are."""
+def test_position_texels_upsample_periodically_and_smoothly():
+    """pos_grid_cell = c stores (G/c)-sided planes and reads them linearly upsampled to G (no detail finer than c
+    voxels). Constant texels give a constant field; the field is periodic with period G (the planes tile space);
+    neighbouring voxels differ by at most 1/c of the largest texel step; c = 1 reads the texels as they are."""
     torch.manual_seed(0)
-    m = Detailizer(width=2, pos_grid=16, pos_grid_mode=mode, pos_grid_cell=2)
-    planes = {"triplane": 3, "sides": 2}.get(mode)
-    shape = (1, 3, planes, 8, 8) if planes else (1, 3, 8, 8, 8)
-    assert tuple(m.pos_albedo.shape) == shape
-    a = torch.arange(32) % 16  # two periods, wrapped as Detailizer.heads wraps them
-    idx = (a[:, None, None], a[None, :, None], a[None, None, :])  # broadcast to the grid
+    m = Detailizer(width=2, pos_grid=16, pos_grid_cell=2)
+    assert tuple(m.pos_albedo.shape) == (1, 3, 3, 8, 8) and tuple(m.pos_density.shape) == (1, 1, 3, 8, 8)
+    a = torch.arange(32)  # two periods: read_planes wraps them
+    idx = heads.grid_index((0, 0, 0), (32, 32, 32))
+    assert all(torch.equal(i.flatten(), a) for i in idx)
     with torch.no_grad():
         m.pos_albedo.fill_(0.7)
-        np.testing.assert_allclose(m._pos(m.pos_albedo, idx).numpy(), 0.7 * (planes or 1), rtol=1e-6)
+        np.testing.assert_allclose(heads.read_planes(m.pos_albedo, idx, 2).numpy(), 0.7 * 3, rtol=1e-6)
         m.pos_albedo.normal_()
-        f = m._pos(m.pos_albedo, idx)
+        f = heads.read_planes(m.pos_albedo, idx, 2)
         assert f.shape == (1, 3, 32, 32, 32)
         assert torch.equal(f[:, :, :16], f[:, :, 16:]) and torch.equal(f[..., :16], f[..., 16:])
         p = m.pos_albedo
-        step = max((p - p.roll(1, d)).abs().max() for d in range(-1, -3 if planes else -4, -1))
-        terms = 2 if planes else 1  # planes that vary along one axis: (x,z) and (y,z) along z
+        step = max((p - p.roll(1, d)).abs().max() for d in (-1, -2))
         diff = (f - f.roll(1, -1)).abs().max()
-        assert 0 < diff <= terms * step / 2 + 1e-5  # linear interpolation: a texel step spread over c = 2 voxels
-    if mode == "sides":  # no xy plane: the field varies along z at every (x, y), so no column is constant along z
-        assert (f - f.roll(1, -1)).abs().amax(-1).min() > 0
-    m1 = Detailizer(width=2, pos_grid=16, pos_grid_mode=mode, pos_grid_cell=1)
+        assert 0 < diff <= 2 * step / 2 + 1e-5  # two planes vary along z; a texel step spread over c = 2 voxels
+    m1 = Detailizer(width=2, pos_grid=16, pos_grid_cell=1)
     with torch.no_grad():
         m1.pos_albedo.normal_()
         b = torch.arange(16)
-        f1 = m1._pos(m1.pos_albedo, (b[:, None, None], b[None, :, None], b[None, None, :]))
+        f1 = heads.read_planes(m1.pos_albedo, (b[:, None, None], b[None, :, None], b[None, None, :]), 1)
+        q = m1.pos_albedo[0]  # (3, 3, 16, 16): the triplane (x, y), (x, z), (y, z), summed
+        assert torch.equal(f1[0], q[:, 0][:, :, :, None] + q[:, 1][:, :, None, :] + q[:, 2][:, None, :, :])
         pts = torch.randint(0, 16, (50, 3))  # the point form (sparse path) reads the same values
-        assert torch.equal(m1._pos(m1.pos_albedo, tuple(pts.T))[0].T, f1[0, :, pts[:, 0], pts[:, 1], pts[:, 2]].T)
-    if mode == "full":
-        assert torch.equal(f1, m1.pos_albedo)
+        assert torch.equal(heads.read_planes(m1.pos_albedo, tuple(pts.T), 1)[0].T,
+                           f1[0, :, pts[:, 0], pts[:, 1], pts[:, 2]].T)
     with pytest.raises(ValueError, match="pos_grid_cell"):
         Detailizer(width=2, pos_grid=16, pos_grid_cell=3)
 
 
-def test_solid_interior_is_two_erosions_by_one_voxel():
-    """Detailizer.solid_interior (issue 11) = the nearest-upsampled coarse shape eroded r times by a 3^3 cube with
-    the outside empty (written here as r max-pools), times the full density; shapes on the grid border included."""
+def test_solid_floor_is_r_erosions_by_one_voxel():
+    """heads.solid_floor = the nearest-upsampled coarse shape eroded r times by a 3^3 cube with the outside
+    empty (written here as r max-pools), times the full density; shapes on the grid border included; None at 0."""
     torch.manual_seed(0)
     for r in (1, 2):
-        m = Detailizer(width=2, solid_interior=r, density_activation="sigmoid", density_scale=50.0)
+        cfg = DetailizerConfig(width=2, solid_interior=r, density_activation="sigmoid", density_scale=50.0)
         v = (torch.rand(2, 1, 8, 8, 8) > 0.3).float()
         v[..., 0] = 1.0  # a full ground layer touching the border
         ref = torch.nn.functional.interpolate(v, scale_factor=4, mode="nearest")
         for _ in range(r):
             ref = -torch.nn.functional.max_pool3d(-torch.nn.functional.pad(ref, (1,) * 6), 3, 1)
-        assert torch.equal(m.solid_interior(v), 50.0 * ref)
+        assert torch.equal(heads.solid_floor(cfg, v), 50.0 * ref)
         assert ref.sum() > 0 and not ref[..., 0].any()  # the border layer is eroded (outside = empty)
+    assert heads.solid_floor(DetailizerConfig(), v) is None
+
+
+def test_compose_is_the_papers_heads_at_the_defaults():
+    """With every departure off, compose is §3.1: v_d = softplus(G_d) * v_m, v_a = sigmoid(G_a)."""
+    g = torch.Generator().manual_seed(0)
+    d, a = torch.randn(2, 1, 4, 4, 4, generator=g), torch.randn(2, 3, 4, 4, 4, generator=g)
+    mask = (torch.rand(2, 1, 4, 4, 4, generator=g) > 0.5).float()
+    dens, alb = heads.compose(DetailizerConfig(), d, a, heads.grid_index((0, 0, 0), (4, 4, 4)), mask)
+    assert torch.equal(dens, torch.nn.functional.softplus(d) * mask) and torch.equal(alb, torch.sigmoid(a))
+
+
+def test_fourier_features_at_points_equal_the_grid_features():
+    pts = torch.randint(0, 40, (30, 3))
+    grid = heads.fourier_coords((40, 40, 40), 3)[0]  # (18, 40, 40, 40)
+    assert torch.equal(heads.fourier_features_at(pts, 3), grid[:, pts[:, 0], pts[:, 1], pts[:, 2]].T)
+
+
+def test_no_import_circle_among_the_method_modules():
+    """artdeco_lite/*.py and artdeco_lite/fast/*.py import one another without a circle (lazy imports included):
+    the fast paths know the network only through its interface and import heads, never networks."""
+    import ast
+    from pathlib import Path
+
+    pkg = Path(heads.__file__).parent
+    files = {".".join(p.relative_to(pkg.parent).with_suffix("").parts): p
+             for p in [*pkg.glob("*.py"), *pkg.glob("fast/*.py")] if p.name != "__init__.py"}
+    graph = {}
+    for name, path in files.items():
+        here = name.rsplit(".", 1)[0].split(".")
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                mod = ".".join(here[:len(here) - node.level + 1] + [node.module] * bool(node.module)) \
+                    if node.level else node.module
+                deps.update(m for m in (mod, *(f"{mod}.{a.name}" for a in node.names)) if m in files)
+            elif isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names if a.name in files)
+        graph[name] = deps - {name}
+
+    def reaches(start, goal):
+        seen, todo = set(), list(graph[start])
+        while todo:
+            d = todo.pop()
+            if d == goal:
+                return True
+            if d not in seen:
+                seen.add(d)
+                todo.extend(graph[d])
+        return False
+
+    assert {"artdeco_lite.heads", "artdeco_lite.fast.sparse_cnn"} <= graph.keys()
+    assert "artdeco_lite.heads" in graph["artdeco_lite.fast.sparse_cnn"]  # (the walk sees relative imports)
+    circles = sorted(n for n in graph if reaches(n, n))
+    assert not circles, f"import circles through {circles}"
 
 
 @pytest.mark.parametrize("layout", [torch.contiguous_format, torch.channels_last_3d])
 def test_mix_coords_equals_the_one_by_one_conv_of_the_concatenated_features(layout):
-    """UpsampleCNN.mix_coords (two GEMMs, separable features) == mix(cat([x, fourier_coords])), values and grads,
+    """UpsampleCNN.mix_coords (two GEMMs, separable features) == mix(cat([x, heads.fourier_coords])), values and grads,
     in both layouts (channels_last_3d: the CPU trainer's, a GEMM on a view whose output stays channels_last)."""
-    from artdeco_lite.networks import UpsampleCNN, fourier_coords
-
     torch.manual_seed(0)
     net = UpsampleCNN(1, 3, 8, coord_features=6)
     x = torch.randn(2, 16, 12, 10, 8, dtype=torch.float64).contiguous(memory_format=layout).requires_grad_()
     net = net.double()
     off = (3, 5, 7)
-    ff = fourier_coords(x.shape[2:], 6, off).double()
+    ff = heads.fourier_coords(x.shape[2:], 6, off).double()
     ref = net.mix(torch.cat([x, ff.expand(2, -1, -1, -1, -1)], 1))
     out = net.mix_coords(x, off)
     assert torch.allclose(out, ref, atol=1e-6)  # fourier_axis is float32: its rounding, nothing else

@@ -1,30 +1,11 @@
-"""Packed-sample marcher (artdeco_lite.raymarch): its autograd Functions are exact (gradcheck, == grid_sample)."""
-import pytest
+"""Packed-sample marcher (artdeco_lite.raymarch): its compositing Function is exact (gradcheck), and it renders like
+the dense marcher (values and gradients)."""
 import torch
 import torch.nn.functional as F
 
 from artdeco_lite import raymarch
 from artdeco_lite.cameras import sample_camera_groups
-from artdeco_lite.render import composite, render, sample_grid
-
-
-def test_trilinear_function_equals_grid_sample_values_and_gradients():
-    g = torch.Generator().manual_seed(0)
-    grid = torch.rand(4, 6, 6, 6, generator=g, requires_grad=True)
-    pts = torch.rand(500, 3, generator=g) * 2 - 1
-    w = torch.rand(500, 4, generator=g)
-    ref = sample_grid(grid, pts)
-    (gr,) = torch.autograd.grad((ref * w).sum(), grid)
-    out = raymarch.trilinear(grid, pts)
-    (go,) = torch.autograd.grad((out * w).sum(), grid)
-    assert torch.allclose(out, ref, atol=1e-6) and torch.allclose(go, gr, atol=1e-5)
-
-
-def test_trilinear_function_gradcheck_float64():
-    g = torch.Generator().manual_seed(1)
-    grid = torch.rand(2, 3, 3, 3, generator=g, dtype=torch.float64, requires_grad=True)
-    pts = torch.rand(40, 3, generator=g, dtype=torch.float64) * 2 - 1
-    assert torch.autograd.gradcheck(lambda x: raymarch.trilinear(x, pts), (grid,), eps=1e-6, atol=1e-6)
+from artdeco_lite.render import composite, render
 
 
 def _packed(g, n_rays=5, dtype=torch.float64):
@@ -60,9 +41,7 @@ def test_cell_occupancy_is_the_trilinear_support():
     assert cell[2:4, 3:5, 0:2].all() and not cell[-1].any()
 
 
-@pytest.mark.parametrize("sampler", ["grid_sample", "function"])
-def test_both_samplers_render_like_the_dense_path(monkeypatch, sampler):
-    monkeypatch.setattr(raymarch, "SAMPLER", sampler)
+def test_packed_marcher_renders_like_the_dense_path():
     g = torch.Generator().manual_seed(5)
     m = torch.zeros(1, 1, 12, 12, 12)
     m[0, 0, 3:9, 4:8, 2:10] = 1
