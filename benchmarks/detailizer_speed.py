@@ -1,4 +1,4 @@
-"""Feed-forward detailization speed: the naive dense fp32 forward vs the fast path, in one run (issue 7, goal 1).
+"""Feed-forward detailization speed: the naive dense fp32 forward vs the fast path, in one run (goal: w=64, 32^3 in < 1 s).
 
     .venv/bin/python benchmarks/detailizer_speed.py              # 16^3 and 32^3 at w=8, 32^3 at w=64 (~3-5 min)
     .venv/bin/python benchmarks/detailizer_speed.py --quick      # no w=64 naive timing, no w=64 accuracy (~1 min)
@@ -43,7 +43,7 @@ import time
 
 import numpy as np
 
-GOAL_S = 1.0  # issue 7: w=64, 32^3 -> 128^3 under one second
+GOAL_S = 1.0  # the speed goal of the fast path: w=64, 32^3 -> 128^3 under one second
 NAIVE = dict(fast=False, crop=False, sparse=False)
 PATHS = {"naive": NAIVE, "dense": dict(sparse=False), "fast": {}}  # dense: auto kernels + crop, no sparse layers
 CATEGORIES = ("chair", "table", "animal", "building", "cake")
@@ -206,7 +206,7 @@ def _fmt_crop(row) -> str:
     return crop + (" +sparse" if row["sparse"] else "")
 
 
-def main(argv=None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--configs", default="16:8,32:8,32:64", help="k:width pairs, comma separated")
     ap.add_argument("--repeats", type=int, default=3, help="timed calls per row (median reported)")
@@ -220,41 +220,30 @@ def main(argv=None) -> int:
     ap.add_argument("--ref", help=argparse.SUPPRESS)
     ap.add_argument("--peak-worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--roofline-worker", help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _as_worker(args) -> bool:
+    """Run the one worker the arguments name (in this subprocess), printing its JSON; False where none is named."""
     if args.worker:
         k, w, path = args.worker.split(",")
-        print(json.dumps(worker(int(k), int(w), path, args.repeats, args.threads, args.category, args.ref)))
-        return 0
-    if args.peak_worker:
-        print(json.dumps(peak_worker(args.threads)))
-        return 0
-    if args.roofline_worker:
+        out = worker(int(k), int(w), path, args.repeats, args.threads, args.category, args.ref)
+    elif args.peak_worker:
+        out = peak_worker(args.threads)
+    elif args.roofline_worker:
         k, w = map(int, args.roofline_worker.split(","))
-        print(json.dumps(roofline_worker(k, w, args.threads, args.category, args.repeats)))
-        return 0
-    if args.accuracy_worker:
+        out = roofline_worker(k, w, args.threads, args.category, args.repeats)
+    elif args.accuracy_worker:
         w, k = map(int, args.accuracy_worker.split(","))
-        print(json.dumps(accuracy_worker(w, k, args.threads)))
-        return 0
+        out = accuracy_worker(w, k, args.threads)
+    else:
+        return False
+    print(json.dumps(out))
+    return True
 
-    load0 = os.getloadavg()
-    configs = [tuple(map(int, c.split(":"))) for c in args.configs.split(",")]
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for k, w in configs:
-            ref = os.path.join(tmp, f"naive_{k}_{w}.npz")
-            base = [f"--repeats={args.repeats}", f"--category={args.category}", f"--ref={ref}"]
-            skip = args.quick and w >= 32 and k >= 32
-            naive = None if skip else _sub(args, f"--worker={k},{w},naive", *base)
-            dense = None if skip or w < 16 else _sub(args, f"--worker={k},{w},dense", *base)  # w < 16: = fast
-            rows.append((naive, dense, _sub(args, f"--worker={k},{w},fast", *base)))
-    acc = [dict(f, category=f"{args.category}", k=f["k"]) for *_, f in rows if "max_abs_diff" in f]  # timed inputs
-    if not args.no_accuracy:
-        for w in sorted({w for _, w in configs} - ({64} if args.quick else set())):
-            acc += _sub(args, f"--accuracy-worker={w},16")
 
-    clock = "CPU" if args.threads == 1 else "wall"
-    key = "cpu_ms" if args.threads == 1 else "wall_ms"
+def print_speed(rows: list, args, clock: str, key: str) -> None:
+    """The speed table: per (k, w), the naive / dense / fast rows' times, speed-up, kernels, crop, memory."""
     print(rows[0][-1]["describe"])
     print(f"input: simple_shape({args.category!r}, k); random weights (seed 0); median of {args.repeats} calls "
           f"after one warm-up; {args.threads} thread(s); headline = {clock} time\n")
@@ -275,18 +264,48 @@ def main(argv=None) -> int:
     print("dense = fast kernels + crop but dense fine layers ('-': same as fast below w=16); speed-up = naive / fast")
     if any(r and r["runs"] == 1 for n, d, _ in rows for r in (n, d)):
         print("* one call only, no warm-up (tens of seconds at this size)")
+
+
+def print_accuracy(acc: list) -> None:
+    """The accuracy table: fast vs naive density / albedo differences and Strict-IoU, per shape."""
+    print(f"\naccuracy, fast vs naive: the timed inputs, then the first test shape of each category at k=16 "
+          f"(Strict-IoU at the naive density's median inside the mask):")
+    print(f"{'shape':>9} {'k':>3} {'w':>3} {'kernels':>18} {'sparse':>6} {'max|dd|':>9} {'/max':>8} "
+          f"{'max|da| in mask':>15} "
+          f"{'S-IoU naive':>11} {'S-IoU fast':>10} {'equal':>5} {'flips':>8}")
+    for r in acc:
+        print(f"{r['category']:>9} {r['k']:>3} {r['width']:>3} {r['kernels']:>18} {str(r['sparse']):>6} "
+              f"{r['max_abs_diff']:>9.2e} {r['max_abs_diff'] / r['density_max']:>8.1e} {r['albedo_diff']:>15.2e} "
+              f"{r['siou_naive']:>11.4f} {r['siou_fast']:>10.4f} {str(r['siou_naive'] == r['siou_fast']):>5} "
+              f"{r['flips']:>8.1e}")
+    print("flips: fraction of the mask's fine voxels whose occupancy (density > threshold) differs, fast vs naive")
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    if _as_worker(args):
+        return 0
+    load0 = os.getloadavg()
+    configs = [tuple(map(int, c.split(":"))) for c in args.configs.split(",")]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, w in configs:
+            ref = os.path.join(tmp, f"naive_{k}_{w}.npz")
+            base = [f"--repeats={args.repeats}", f"--category={args.category}", f"--ref={ref}"]
+            skip = args.quick and w >= 32 and k >= 32
+            naive = None if skip else _sub(args, f"--worker={k},{w},naive", *base)
+            dense = None if skip or w < 16 else _sub(args, f"--worker={k},{w},dense", *base)  # w < 16: = fast
+            rows.append((naive, dense, _sub(args, f"--worker={k},{w},fast", *base)))
+    acc = [dict(f, category=f"{args.category}", k=f["k"]) for *_, f in rows if "max_abs_diff" in f]  # timed inputs
+    if not args.no_accuracy:
+        for w in sorted({w for _, w in configs} - ({64} if args.quick else set())):
+            acc += _sub(args, f"--accuracy-worker={w},16")
+
+    clock = "CPU" if args.threads == 1 else "wall"
+    key = "cpu_ms" if args.threads == 1 else "wall_ms"
+    print_speed(rows, args, clock, key)
     if acc:
-        print(f"\naccuracy, fast vs naive: the timed inputs, then the first test shape of each category at k=16 "
-              f"(Strict-IoU at the naive density's median inside the mask):")
-        print(f"{'shape':>9} {'k':>3} {'w':>3} {'kernels':>18} {'sparse':>6} {'max|dd|':>9} {'/max':>8} "
-              f"{'max|da| in mask':>15} "
-              f"{'S-IoU naive':>11} {'S-IoU fast':>10} {'equal':>5} {'flips':>8}")
-        for r in acc:
-            print(f"{r['category']:>9} {r['k']:>3} {r['width']:>3} {r['kernels']:>18} {str(r['sparse']):>6} "
-                  f"{r['max_abs_diff']:>9.2e} {r['max_abs_diff'] / r['density_max']:>8.1e} {r['albedo_diff']:>15.2e} "
-                  f"{r['siou_naive']:>11.4f} {r['siou_fast']:>10.4f} {str(r['siou_naive'] == r['siou_fast']):>5} "
-                  f"{r['flips']:>8.1e}")
-        print("flips: fraction of the mask's fine voxels whose occupancy (density > threshold) differs, fast vs naive")
+        print_accuracy(acc)
     goal = [f for *_, f in rows if f["width"] == 64 and f["k"] == 32]
     if goal and not args.no_roofline and goal[0]["sparse"]:
         peak = _sub(argparse.Namespace(threads=1), "--peak-worker")
@@ -294,7 +313,7 @@ def main(argv=None) -> int:
         print_roofline(roof, peak, goal[0])
     if goal:
         t = goal[0][key] / 1e3
-        print(f"\ngoal 1: w=64, 32^3 -> 128^3 in < {GOAL_S:.0f} s ({clock} time, {args.threads} thread(s)): "
+        print(f"\ngoal: w=64, 32^3 -> 128^3 in < {GOAL_S:.0f} s ({clock} time, {args.threads} thread(s)): "
               f"{'MET' if t < GOAL_S else 'NOT MET'} ({t:.2f} s)")
     print(f"load average before / after: {' '.join(f'{x:.1f}' for x in load0)} / "
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} cores "
