@@ -2,6 +2,7 @@
 #   make demo   set up .venv (if missing) and run the main job  -> outputs/demo/
 #   make test   set up .venv (if missing) and run tests + notebooks (nbval)
 #   make lab    open JupyterLab on notebooks/ with interactive (rotatable) pyvista views
+#   make lab-test  the investigation scripts' tests in lab/tests (not part of make test; see lab/LOG.md)
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -19,7 +20,7 @@ endif
 # tests, nbval and stored notebooks always use "static" (PNGs that GitHub and nbviewer show).
 STATIC := ARTDECO_PYVISTA_BACKEND=static
 
-.PHONY: setup demo test test-fast lab notebooks benchmarks clean
+.PHONY: setup demo test test-fast lab lab-test notebooks benchmarks clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -42,6 +43,10 @@ test-fast: setup
 
 lab: setup
 	ARTDECO_PYVISTA_BACKEND=$${ARTDECO_PYVISTA_BACKEND:-html} $(VENV)/bin/jupyter lab notebooks/
+
+# The lab (lab/: one-off investigation scripts, their tests, the failure gallery) is outside the wheel and make test.
+lab-test: setup
+	$(STATIC) $(PY) -m pytest lab/tests
 
 # Re-execute every notebook and the answer keys in place (stores outputs for readers; student versions stay output-free).
 notebooks: setup

@@ -69,3 +69,15 @@ def test_make_installs_the_lab_extra_and_sets_the_backend_explicitly():
         recipe = make.split(f"\n{target}:", 1)[1].split("\n\n", 1)[0]
         assert "$(STATIC)" in recipe, f"make {target} must run with the static backend"
     assert "STATIC := ARTDECO_PYVISTA_BACKEND=static" in make
+
+
+def test_ci_runs_the_readme_test_command_and_the_lab_stays_out_of_it():
+    """.ci/run is exactly the README's `make test`; the lab's tests run only under `make lab-test`."""
+    assert "\nmake test\n" in (ROOT / ".ci" / "run").read_text()
+    assert "    make test\n" in (ROOT / "README.md").read_text() or "make test" in (ROOT / "README.md").read_text()
+    make = (ROOT / "Makefile").read_text()
+    test = make.split("\ntest:", 1)[1].split("\n\n", 1)[0]
+    assert "pytest tests --nbval-lax notebooks" in test and "lab" not in test
+    lab_test = make.split("\nlab-test:", 1)[1].split("\n\n", 1)[0]
+    assert "pytest lab/tests" in lab_test
+    assert (ROOT / "lab" / "LOG.md").is_file() and list((ROOT / "lab" / "tests").glob("test_*.py"))

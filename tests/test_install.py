@@ -26,7 +26,7 @@ def test_the_package_list_names_every_subpackage_and_data_folder():
     listed = set(PYPROJECT["tool"]["setuptools"]["packages"])
     code = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "artdeco_lite").rglob("__init__.py")}
     data = {"artdeco_lite.data"} | {"artdeco_lite.data." + ".".join(d.relative_to(ROOT / "data").parts)
-                                    for d in (ROOT / "data").rglob("*") if d.is_dir()}  # nested too (results/gallery)
+                                    for d in (ROOT / "data").rglob("*") if d.is_dir()}  # nested too
     data |= {".".join(d.relative_to(ROOT).parts) for d in (ROOT / "artdeco_lite").rglob("*")  # e.g. configs/
              if d.is_dir() and d.name != "__pycache__" and not (d / "__init__.py").exists()}
     assert listed == code | data, f"missing: {sorted(code | data - listed)}; extra: {sorted(listed - code - data)}"
@@ -92,6 +92,7 @@ def test_the_wheel_ships_the_data_and_the_version(installed):
         meta = z.read(next(n for n in names if n.endswith(".dist-info/METADATA"))).decode()
     shipped = {p.relative_to(ROOT).as_posix() for p in (ROOT / "data").rglob("*") if p.is_file()}
     assert {f"artdeco_lite/{n}" for n in shipped} <= names  # every data file, under artdeco_lite/data/
+    assert not [n for n in names if n.startswith(("lab/", "notebooks/")) or n.endswith(".png")]  # the lab stays out
     presets = {p.relative_to(ROOT).as_posix() for p in (ROOT / "artdeco_lite" / "configs").glob("*.json")}
     assert presets and presets <= names  # the `train --config` presets
     assert f"Version: {artdeco_lite.__version__}\n" in meta and "License-Expression: MIT\n" in meta

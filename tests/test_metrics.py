@@ -301,20 +301,3 @@ def test_albedo_saturation_separates_the_truth_from_a_saturated_albedo():
     assert np.isnan(albedo_saturation(np.zeros_like(d), a))  # nothing occupied
     with pytest.raises(ValueError, match="albedo"):
         albedo_saturation(d, a[..., :2])
-
-
-def test_albedo_saturation_script_rows(capsys):
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location("albedo_saturation",
-                                                  Path(__file__).parent.parent / "scripts" / "albedo_saturation.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    from artdeco_lite.networks import Detailizer
-
-    torch.manual_seed(0)
-    det = Detailizer(width=2, density_bias=40.0).eval()  # untrained: albedo near 0.5, nothing saturated
-    det.metadata.update(prompt="a brick building", category="building")
-    ours, truth = mod.saturation_row(det, shapes_per_category=1)
-    assert ours == 0.0 and truth == 0.0

@@ -1,7 +1,7 @@
 """Albedo saturation of detailizers against the toy world's truth (data/README.md, "Albedo saturation"; issue 11).
 
-    python scripts/albedo_saturation.py                      # every shipped detailizer, 4 test shapes each (~1 min)
-    python scripts/albedo_saturation.py outputs/x/cake.pt    # a checkpoint file (or a shipped name)
+    python lab/scripts/albedo_saturation.py                      # every shipped detailizer, 4 test shapes each (~1 min)
+    python lab/scripts/albedo_saturation.py outputs/x/cake.pt    # a checkpoint file (or a shipped name)
 
 For each detailizer: ``metrics.albedo_saturation`` (the share of the occupied voxels' albedo channels below 0.01 or
 above 0.99) on its categories' coarse test shapes, beside the truth ``apply_style(style, v, seed=1)`` of the same
@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout without installing
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run from a checkout without installing
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402

@@ -1,14 +1,14 @@
 """One run of the recipe search of issue 11: train a detailizer with TrainConfig overrides, then show it on unseen
 shapes next to the toy world's truth and print its detail figures.
 
-    python scripts/recipe_search.py NAME STYLE CATEGORY '{"pos_grid": 0, "coord_features": 0}'   # JSON overrides
+    python lab/scripts/recipe_search.py NAME STYLE CATEGORY '{"pos_grid": 0, "coord_features": 0}'   # JSON overrides
 
-The overrides are relative to the TrainConfig defaults (the shipped recipe). Writes outputs/recipe_search/NAME/
+The overrides are relative to the toy preset (the shipped recipe; at d9900e6 it was TrainConfig's defaults). Writes outputs/recipe_search/NAME/
 (run folder: config.json, metrics.jsonl, previews) and outputs/recipe_search/sheet_NAME.png: the truth row above the
-output row, 4 canonical views of 4 unseen test shapes. The failure gallery in data/results/gallery/ came from these
-runs (data/README.md lists each one's overrides); one run is ~0.6-1 s per step on one thread.
+output row, 4 canonical views of 4 unseen test shapes. The failure gallery in lab/gallery/ came from these
+runs (lab/LOG.md lists each one's overrides); one run is ~0.6-1 s per step on one thread.
 
-    python scripts/recipe_search.py --compare OUT.png STYLE CATEGORY LABEL=CKPT.pt [LABEL=CKPT.pt ...]
+    python lab/scripts/recipe_search.py --compare OUT.png STYLE CATEGORY LABEL=CKPT.pt [LABEL=CKPT.pt ...]
 
 draws the truth above several trained detailizers on the same 4 unseen shapes (the x0-vs-ISM gallery sheets).
 """
@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
@@ -99,8 +99,11 @@ def main(argv=None) -> int:
         print(f"recipe_search.py: the overrides must be a JSON object, got {over!r}", file=sys.stderr)
         return 2
     torch.set_num_threads(1)
-    cfg = TrainConfig(prompt=make_prompt(style, category), category=category, out_dir=str(OUT / name),
-                      checkpoint_every=0, **over)
+    run = dict(prompt=make_prompt(style, category), category=category, out_dir=str(OUT / name), checkpoint_every=0)
+    if hasattr(TrainConfig, "preset"):  # after d9900e6: the toy preset plus the overrides (flat legacy names too)
+        cfg = TrainConfig.preset("toy", **run, **over)
+    else:  # at d9900e6 the defaults were the toy recipe
+        cfg = TrainConfig(**run, **over)
     t0 = time.time()
     det = train_detailizer(cfg, load_toy_prior(), progress=True).detailizer.eval()
     minutes = (time.time() - t0) / 60

@@ -1,8 +1,8 @@
 """The judge's style score of a toy prior's own DDIM samples: does the prior draw what each prompt names?
 
-    python scripts/judge_prior_samples.py                                   # the shipped prior (~2 min, 1 thread)
-    python scripts/judge_prior_samples.py outputs/prior_long/toy_prior.pt   # another prior file
-    python scripts/judge_prior_samples.py --untrained                       # a random prior: the floor
+    python lab/scripts/judge_prior_samples.py                                   # the shipped prior (~2 min, 1 thread)
+    python lab/scripts/judge_prior_samples.py outputs/prior_long/toy_prior.pt   # another prior file
+    python lab/scripts/judge_prior_samples.py --untrained                       # a random prior: the floor
 
 For each shipped detailizer's prompt: ``--seeds`` 4-view DDIM sample groups (20 steps, CFG 5, the canonical
 cameras, seeds 0..n-1), each scored by ``judge.style_score`` (100 x p(prompt's style)); prints the mean per prompt.
@@ -14,9 +14,9 @@ import argparse
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))  # train_detailizers
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402

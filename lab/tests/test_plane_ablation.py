@@ -1,13 +1,13 @@
-"""scripts/plane_ablation.py (issue 11): flattening one position plane keeps its mean and the rest of the detailizer."""
+"""lab/scripts/plane_ablation.py (issue 11): flattening one position plane keeps its mean and the rest of the detailizer."""
 import importlib.util
 import sys
 from pathlib import Path
 
 import torch
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "scripts"))  # the script imports train_detailizers from its folder
-_spec = importlib.util.spec_from_file_location("plane_ablation", REPO / "scripts" / "plane_ablation.py")
+_spec = importlib.util.spec_from_file_location("plane_ablation", REPO / "lab" / "scripts" / "plane_ablation.py")
 pa = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(pa)
 

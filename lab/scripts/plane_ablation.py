@@ -1,15 +1,15 @@
 """Which position plane carries which texture: flatten one albedo plane of a detailizer and re-evaluate it
 (data/README.md, "Vertical streaks and the position planes"; issue 11).
 
-    python scripts/plane_ablation.py chair_wooden cake_striped          # plane 0 = (x, y), ~2 min per detailizer
-    python scripts/plane_ablation.py outputs/x/cake.pt --plane 1 2 --out-dir outputs/plane_ablation
+    python lab/scripts/plane_ablation.py chair_wooden cake_striped          # plane 0 = (x, y), ~2 min per detailizer
+    python lab/scripts/plane_ablation.py outputs/x/cake.pt --plane 1 2 --out-dir outputs/plane_ablation
 
 Each plane named by ``--plane`` of the triplane albedo (0 = (x, y), 1 = (x, z), 2 = (y, z); ``Detailizer._pos``) is
 replaced by its per-channel mean, so its colour offset stays and its pattern goes. An (x, y) texel is constant along
 z: whatever that plane holds is painted down every wall as vertical streaks. Prints the evaluation of
 ``train_detailizers.evaluate`` (10 unseen test shapes) before (the checkpoint's recorded evaluation where it has one)
 and after; the flattened checkpoints go to
-``--out-dir`` (for ``scripts/recipe_search.py --compare``).
+``--out-dir`` (for ``lab/scripts/recipe_search.py --compare``).
 """
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout without installing
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run from a checkout without installing
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))  # train_detailizers
 
 import torch  # noqa: E402
 
@@ -31,8 +31,9 @@ KEYS = ("strict_iou", "style", "texture", "scale", "carved", "speckle")
 def flattened(name: str, planes, out_dir: Path) -> Path:
     """Save ``name`` with the albedo planes ``planes`` (ints) replaced by their means; -> the new checkpoint's path."""
     det = load_detailizer(name)
-    if det.config.pos_grid_mode != "triplane":
-        raise SystemExit(f"{name}: pos_grid_mode is {det.config.pos_grid_mode!r}, not 'triplane'")
+    mode = getattr(det.config, "pos_grid_mode", "triplane")  # after d9900e6 the planes are always a triplane
+    if mode != "triplane":
+        raise SystemExit(f"{name}: pos_grid_mode is {mode!r}, not 'triplane'")
     with torch.no_grad():
         for plane in planes:
             p = det.pos_albedo[:, :, plane]

@@ -1,6 +1,6 @@
 """How much of the toy world's carving an albedo-only render shows, per geometry style (data/README.md, issue 11).
 
-    python scripts/carving_visibility.py            # 4 test shapes per style, ~1 min on 1 thread
+    python lab/scripts/carving_visibility.py            # 4 test shapes per style, ~1 min on 1 thread
 
 For each geometry style, on 4 coarse test shapes of the category a shipped detailizer pairs it with:
 ``toy.evaluation.carving_visibility`` (truth vs the same albedo on the uncarved shape, and vs flat mean colour, 4
@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout without installing
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run from a checkout without installing
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402

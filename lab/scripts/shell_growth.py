@@ -1,7 +1,7 @@
 """Material grown into the structure mask's shell, and what Eq. (2) sees of it (issue 11, Strict-IoU).
 
-    python scripts/shell_growth.py                                   # the shipped striped detailizers
-    python scripts/shell_growth.py data/checkpoints/chair_wooden.pt other.pt --category chair table
+    python lab/scripts/shell_growth.py                                   # the shipped striped detailizers
+    python lab/scripts/shell_growth.py data/checkpoints/chair_wooden.pt other.pt --category chair table
 
 Prints two tables (seed 0, 1 thread, ~1 min):
 
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from artdeco_lite.cameras import sample_camera_groups  # noqa: E402
 from artdeco_lite.losses import mask_loss  # noqa: E402

@@ -4,8 +4,8 @@ The style score (:func:`artdeco_lite.toy.evaluation.style_score`) is 100 x p(pro
 says which class took the rest (a palette twin such as "mottled" = striped's colours in mossy's patches,
 "untextured", another style):
 
-    python scripts/judge_confusion.py cake_striped                 # a shipped detailizer, its category's shapes
-    python scripts/judge_confusion.py outputs/x/cake_striped.pt --category cake --shapes 10
+    python lab/scripts/judge_confusion.py cake_striped                 # a shipped detailizer, its category's shapes
+    python lab/scripts/judge_confusion.py outputs/x/cake_striped.pt --category cake --shapes 10
 
 Prints the classes' mean probability (%) over the shapes and the top three per shape (seed 0, 1 thread, ~20 s).
 The renders are the evaluation's (``render_views``: 4 canonical views at 64 px, 96 samples per ray), as in
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from artdeco_lite.api import load_detailizer  # noqa: E402
 from artdeco_lite.networks import Detailizer  # noqa: E402

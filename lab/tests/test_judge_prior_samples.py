@@ -1,4 +1,4 @@
-"""scripts/judge_prior_samples.py: the judge tells a trained prior's samples from a random prior's."""
+"""lab/scripts/judge_prior_samples.py: the judge tells a trained prior's samples from a random prior's."""
 from __future__ import annotations
 
 import importlib.util
@@ -9,8 +9,8 @@ import torch
 
 from artdeco_lite.toy.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, load_toy_prior
 
-ROOT = Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location("judge_prior_samples", ROOT / "scripts" / "judge_prior_samples.py")
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("judge_prior_samples", ROOT / "lab" / "scripts" / "judge_prior_samples.py")
 jps = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(jps)
 

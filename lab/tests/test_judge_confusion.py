@@ -1,4 +1,4 @@
-"""scripts/judge_confusion.py: the judge's class probabilities on a detailizer's renders (issue 11, style score)."""
+"""lab/scripts/judge_confusion.py: the judge's class probabilities on a detailizer's renders (issue 11, style score)."""
 import importlib.util
 from pathlib import Path
 
@@ -10,8 +10,8 @@ from artdeco_lite.paths import data_path
 from artdeco_lite.toy import evaluation
 from artdeco_lite.toy.judge import JUDGE_CLASSES
 
-REPO = Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location("judge_confusion", REPO / "scripts" / "judge_confusion.py")
+REPO = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("judge_confusion", REPO / "lab" / "scripts" / "judge_confusion.py")
 jc = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(jc)
 

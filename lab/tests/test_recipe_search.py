@@ -1,4 +1,4 @@
-"""scripts/recipe_search.py's command line: usage on --help, a clear error (exit 2) on bad arguments."""
+"""lab/scripts/recipe_search.py's command line: usage on --help, a clear error (exit 2) on bad arguments."""
 from __future__ import annotations
 
 import importlib.util
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "recipe_search.py"
+SCRIPT = Path(__file__).resolve().parents[2] / "lab" / "scripts" / "recipe_search.py"
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""scripts/shell_growth.py (issue 11, Strict-IoU): Eq. (2) sees a filled one-voxel shell, and the shipped striped
+"""lab/scripts/shell_growth.py (issue 11, Strict-IoU): Eq. (2) sees a filled one-voxel shell, and the shipped striped
 detailizers, trained with ``mask_outside_weight``, grow (almost) nothing into it."""
 import importlib.util
 import re
@@ -8,8 +8,8 @@ import pytest
 
 from artdeco_lite.paths import data_path
 
-REPO = Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location("shell_growth", REPO / "scripts" / "shell_growth.py")
+REPO = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("shell_growth", REPO / "lab" / "scripts" / "shell_growth.py")
 sg = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(sg)
 
