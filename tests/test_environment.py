@@ -74,7 +74,8 @@ def test_make_installs_the_lab_extra_and_sets_the_backend_explicitly():
 def test_ci_runs_the_readme_test_command_and_the_lab_stays_out_of_it():
     """.ci/run is exactly the README's `make test`; the lab's tests run only under `make lab-test`."""
     assert "\nmake test\n" in (ROOT / ".ci" / "run").read_text()
-    assert "    make test\n" in (ROOT / "README.md").read_text() or "make test" in (ROOT / "README.md").read_text()
+    quickstart = (ROOT / "README.md").read_text().split("## Quickstart", 1)[1].split("\n## ", 1)[0]
+    assert "\nmake demo " in quickstart and "\nmake test " in quickstart
     make = (ROOT / "Makefile").read_text()
     test = make.split("\ntest:", 1)[1].split("\n\n", 1)[0]
     assert "pytest tests --nbval-lax notebooks" in test and "lab" not in test
