@@ -118,6 +118,8 @@ def test_pipeline_figure_names_every_stage():
 
     fig = pipeline_figure()
     text = " ".join(t.get_text() for t in fig.axes[0].texts)
-    for part in ("coarse voxels", "G_d", "G_a", "v_m", "renderer", "CFG", "Eq. (1)", "Eq. (2)", "Eq. (3)", "backprop"):
+    for part in ("coarse voxels", "G_d", "G_a", "v_m", "renderer", "CFG", "Eq. (1)", "Eq. (2)", "Eq. (3)", "backprop",
+                 "fresh noise", "ISM", "DDIM inversion", "toy preset"):  # both SDS branches: the paper's, the toy's
         assert part in text, part
+    assert all(t.get_fontsize() >= 8 for t in fig.axes[0].texts)  # readable in the notebook
     plt.close(fig)

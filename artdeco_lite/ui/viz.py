@@ -247,70 +247,104 @@ def cameras_plotter(cameras, voxels=None, plotter: pv.Plotter | None = None, fru
     return p
 
 
-def pipeline_figure(figsize=(13.0, 4.6)):
-    """The ART-DECO training pipeline as a box-and-arrow diagram (paper §3.1-3.2, Eq. (1)-(3)); returns the Figure.
+def pipeline_figure(figsize=(13.5, 6.0)):
+    """The ART-DECO training step as a box-and-arrow diagram (paper §3.1-3.2, Eq. (1)-(3)); returns the Figure.
 
     coarse voxels v -> G_d, G_a and the structure mask v_m -> fields v_d, v_a -> renderer R (one group of 4 cameras)
-    -> images x_i and masks m_i; x_i noised at t -> frozen prior with CFG -> x0_hat -> L_SDS (Eq. (1)); m_i vs the
+    -> images x_i and masks m_i. The images reach the frozen prior (CFG) by one of two branches: the paper's Eq. (1)
+    (x0-form SDS: x_t = alpha_t x_i + sigma_t eps with fresh noise, loss ||x_i - sg(x0_hat_i)||^2) or the toy
+    preset's Interval Score Matching (x_t by DDIM inversion of the render, no fresh noise; dashed purple). m_i vs the
     coarse masks m_hat_i -> L_reg (Eq. (2)); L = L_SDS + lambda_reg L_reg (Eq. (3)); gradients flow back to the CNNs.
+    Purple notes name the toy preset's other departures (configs/toy.json).
     """
+    from matplotlib.lines import Line2D
     from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 
     fig, ax = plt.subplots(figsize=figsize)
-    ax.set_xlim(0, 13.8); ax.set_ylim(0, 4.5); ax.axis("off")
+    ax.set_xlim(0, 14.75); ax.set_ylim(-0.35, 5.75); ax.axis("off")
     colours = {"data": "#e8e8e8", "net": "#cfe2ff", "fixed": "#fde2c4", "prior": "#f8d0d0", "loss": "#d4f0d4"}
+    toy, blue, fs = "#7b2fa8", "tab:blue", 8  # the toy preset's colour; the backward pass; the font size (>= 8 pt)
 
-    def box(x, y, text, kind, w=1.7, h=0.72):
+    def box(x, y, text, kind, w=1.7, h=0.72, ls="-", ec="0.3"):
         ax.add_patch(FancyBboxPatch((x - w / 2, y - h / 2), w, h, boxstyle="round,pad=0.04", fc=colours[kind],
-                                    ec="0.3", lw=1))
-        ax.text(x, y, text, ha="center", va="center", fontsize=8)
+                                    ec=ec, lw=1.2 if ls != "-" else 1, ls=ls))
+        ax.text(x, y, text, ha="center", va="center", fontsize=fs)
         return x, y, w, h
 
-    def arrow(a, b, text=None, style="-|>", ls="-", rad=0.0, dy=0.14, colour="0.2", horizontal=None):
+    def arrow(a, b, text=None, ls="-", rad=0.0, dy=0.12, colour="0.2", horizontal=None, dx=0.0):
         (xa, ya, wa, ha), (xb, yb, wb, hb) = a, b
         # leave a box on the side facing the other box (or as told)
         if horizontal if horizontal is not None else abs(xb - xa) * 0.72 >= abs(yb - ya) * 1.7:
             p, q = (xa + np.sign(xb - xa) * wa / 2, ya), (xb - np.sign(xb - xa) * wb / 2, yb)
         else:
             p, q = (xa, ya + np.sign(yb - ya) * ha / 2), (xb, yb - np.sign(yb - ya) * hb / 2)
-        ax.add_patch(FancyArrowPatch(p, q, arrowstyle=style, mutation_scale=11, lw=1, ls=ls, color=colour,
+        ax.add_patch(FancyArrowPatch(p, q, arrowstyle="-|>", mutation_scale=11, lw=1, ls=ls, color=colour,
                                      connectionstyle=f"arc3,rad={rad}"))
         if text:
-            ax.text((p[0] + q[0]) / 2, (p[1] + q[1]) / 2 + dy, text, ha="center", va="bottom", fontsize=7,
+            ax.text((p[0] + q[0]) / 2 + dx, (p[1] + q[1]) / 2 + dy, text, ha="center", va="bottom", fontsize=fs,
                     color=colour)
 
-    v = box(0.9, 2.9, "coarse voxels $v$\n$k^3$, binary", "data", w=1.5)
-    vm = box(3.0, 4.15, r"mask $v_m = \uparrow\!\mathrm{dil}(v)$, §3.1", "fixed", w=2.0, h=0.5)
-    gd = box(3.0, 3.2, r"$G_d$ (3D CNN)" "\n" r"softplus $\cdot\, v_m$ = $v_d$", "net")
-    ga = box(3.0, 2.3, r"$G_a$ (3D CNN)" "\n" r"sigmoid = $v_a$", "net")
-    rend = box(5.5, 2.75, "renderer $\\mathbf{R}$\none group of 4\nMVDream cameras $\\mathbf{c}_i$", "fixed",
+    def note(x, y, text, **kw):  # a toy-preset departure, in purple
+        ax.text(x, y, text, ha="center", va="center", fontsize=fs, color=toy, **kw)
+
+    # ---- the detailizer
+    v = box(0.95, 3.0, "coarse voxels $v$\n$k^3$, binary", "data", w=1.6)
+    vm = box(3.2, 5.05, "mask $v_m$: paper (§3.1) $\\uparrow\\!\\mathrm{dil}(v)$, one coarse voxel;\n"
+             "official code, default, toy: $\\mathrm{dil}^{(K)}(\\uparrow\\! v)$, one fine voxel", "fixed", w=3.3,
+             h=0.72)
+    gd = box(3.05, 3.45, r"$G_d$ (3D CNN)" "\n" r"softplus $\cdot\, v_m$ = $v_d$", "net")
+    ga = box(3.05, 2.5, r"$G_a$ (3D CNN)" "\n" r"sigmoid = $v_a$", "net")
+    note(5.05, 1.8, "toy: $v_d = 50\\,\\sigma(G_d + P_d + 3)\\cdot v_m$,\nposition planes $P$, coord. features,\n"
+         "solid interior, shell bias 6")
+    rend = box(5.75, 3.0, "renderer $\\mathbf{R}$\none group of 4\nMVDream cameras $\\mathbf{c}_i$", "fixed",
                w=1.9, h=1.0)
-    noise = box(7.9, 3.6, r"$x_t = \alpha_t x_i + \sigma_t \epsilon$" "\n" r"$t \sim U(t_{min}, t_{max})$",
-                "fixed", w=1.9)
-    prior = box(10.3, 3.6, "frozen prior $\\epsilon_\\theta(x_t; y, \\mathbf{c}_i, t)$\nwith CFG scale $s$ -> $\\hat x_i$",
-                "prior", w=2.3)
-    sds = box(12.75, 3.6, r"$\mathcal{L}_{SDS} = \|x_i - \mathrm{sg}(\hat x_i)\|^2$" "\n" "Eq. (1)", "loss", w=1.95)
-    coarse = box(5.5, 0.95, "coarse masks $\\hat m_i$ = $\\mathbf{R}$(coarse\nvoxels at density 100)", "fixed",
-                 w=2.2)
-    reg = box(10.3, 1.6, r"$\mathcal{L}_{reg} = \|m_i - \hat m_i\|^2$" "\n" "Eq. (2)", "loss", w=1.9)
-    total = box(12.75, 1.6, r"$\mathcal{L} = \mathcal{L}_{SDS} + \lambda_{reg}\mathcal{L}_{reg}$" "\n"
-                r"Eq. (3), $\lambda_{reg}: 10^4 \to 10$", "loss", w=1.95, h=0.9)
+    # ---- the two SDS branches into one frozen prior
+    sds_x0 = box(8.2, 4.85, "paper, Eq. (1): fresh noise $\\epsilon$\n$x_t = \\alpha_t x_i + \\sigma_t \\epsilon$,\n"
+                 "$t$ ramps from $0.98$ to $U(0.02, 0.5)$", "fixed", w=2.4, h=0.95)
+    ism = box(8.2, 3.05, "toy preset: ISM (no fresh noise)\n$x_t$ = DDIM inversion of $x_i$ with $\\varnothing$\n"
+              "$0 \\to s = t - \\delta \\to t$;  $t \\sim U(0.02, 0.5)$", "fixed", w=2.4, h=0.95,
+              ls="--", ec=toy)
+    prior = box(10.75, 3.95, "frozen prior\n$\\epsilon_\\theta(x_t; y, \\mathbf{c}_i, t)$ with CFG\n"
+                "scale $s$: paper 50, toy 7.5", "prior", w=2.05, h=0.95)
+    l_x0 = box(13.3, 4.85, r"$\mathcal{L}_{SDS} = \|x_i - \mathrm{sg}(\hat x_i)\|^2$" "\n"
+               "Eq. (1) (x0-form SDS)", "loss", w=2.2)
+    l_ism = box(13.3, 3.05, "$\\mathcal{L}_{ISM}$ (LucidDreamer), not Eq. (1):\ngrad $= (\\sigma_t/\\alpha_t)\\,"
+                "(\\hat\\epsilon^{cfg}(x_t)$\n$- \\,\\hat\\epsilon(x_s; \\varnothing, s))$", "loss", w=2.3, h=0.95,
+                ls="--", ec=toy)
+    # ---- the mask loss and the total
+    coarse = box(5.75, 0.8, "coarse masks $\\hat m_i$ = $\\mathbf{R}$(coarse voxels\nat density 100): paper, toy;\n"
+                 "official code, default: $\\mathbf{R}(v_m)$", "fixed", w=2.45, h=0.85)
+    reg = box(10.75, 1.5, r"$\mathcal{L}_{reg} = \|m_i - \hat m_i\|^2$" "\n" "Eq. (2)", "loss", w=1.9)
+    note(10.75, 0.85, "toy: growth ($m_i > \\hat m_i$) $\\times 4$")
+    total = box(13.3, 1.5, r"$\mathcal{L} = \mathcal{L}_{SDS} + \lambda_{reg}\mathcal{L}_{reg}$" "\n"
+                r"Eq. (3), $\lambda_{reg}: 10^4 \to 10$", "loss", w=2.2, h=0.85)
+    note(13.5, 0.85, "toy: $\\mathcal{L}_{ISM}$ for $\\mathcal{L}_{SDS}$, $\\lambda_{reg} \\times 30$")
 
     arrow(v, gd); arrow(v, ga); arrow(v, vm); arrow(vm, gd)
-    arrow(gd, rend, "$v_d$"); arrow(ga, rend, "$v_a$", dy=-0.3)
-    arrow(rend, noise, "images $x_i$"); arrow(noise, prior); arrow(prior, sds)
-    arrow(rend, reg, "opacity $m_i$", dy=0.05)
-    arrow(v, coarse, rad=0.3, horizontal=True); arrow(coarse, reg, r"$\hat m_i$", dy=0.05)
-    arrow(sds, total); arrow(reg, total)
-    blue = "tab:blue"
-    ax.plot([12.75, 12.75, 3.7], [1.15, 0.3, 0.3], ls="--", lw=1, color=blue)  # under everything, back to the CNNs
-    ax.add_patch(FancyArrowPatch((3.7, 0.3), (3.7, 1.78), arrowstyle="-|>", mutation_scale=11, lw=1, ls="--",
+    arrow(gd, rend, "$v_d$"); arrow(ga, rend, "$v_a$", dy=-0.35)
+    arrow(rend, sds_x0, "images $x_i$", dx=-0.45, dy=0.0, horizontal=True)
+    arrow(rend, ism, ls="--", colour=toy, horizontal=True)
+    arrow(sds_x0, prior, horizontal=True); arrow(ism, prior, ls="--", colour=toy, horizontal=True)
+    arrow(prior, l_x0, "$\\hat x_i$", horizontal=True, dy=0.0, dx=-0.22)
+    arrow(prior, l_ism, ls="--", colour=toy, horizontal=True)
+    arrow(rend, reg, "opacity $m_i$", dy=0.02, dx=0.4)
+    arrow(v, coarse, rad=0.3, horizontal=True); arrow(coarse, reg, r"$\hat m_i$", dy=0.02)
+    arrow(l_ism, total, ls="--", colour=toy)
+    ax.add_patch(FancyArrowPatch((14.4, 4.85), (14.4, 1.5), arrowstyle="-|>", mutation_scale=11, lw=1,
+                                 color="0.2", connectionstyle="arc3,rad=-0.25"))
+    arrow(reg, total)
+    # ---- the backward pass
+    ax.plot([12.45, 12.45, 3.75], [1.07, -0.05, -0.05], ls="--", lw=1, color=blue)  # back to the CNNs
+    ax.add_patch(FancyArrowPatch((3.75, -0.05), (3.75, 2.05), arrowstyle="-|>", mutation_scale=11, lw=1, ls="--",
                                  color=blue))
-    ax.text(9.0, 0.38, "backprop through $\\mathbf{R}$ into $G_d$, $G_a$ only (prior frozen; $\\hat x_i$, $\\hat m_i$ "
-            "detached); optimiser step", ha="center", va="bottom", fontsize=7, color=blue)
-    ax.add_patch(FancyBboxPatch((2.0, 1.85), 2.0, 1.8, boxstyle="round,pad=0.05", fc="none", ec=blue, lw=0.8,
+    ax.text(9.3, 0.02, "backprop through $\\mathbf{R}$ into $G_d$, $G_a$ only (prior frozen; targets and $\\hat m_i$ "
+            "detached); optimiser step", ha="center", va="bottom", fontsize=fs, color=blue)
+    ax.add_patch(FancyBboxPatch((2.05, 2.1), 2.0, 1.8, boxstyle="round,pad=0.05", fc="none", ec=blue, lw=0.8,
                                 ls=":"))
-    ax.text(3.0, 1.74, "the detailizer (trained)", ha="center", va="top", fontsize=7, color=blue)
-    ax.set_title("ART-DECO training: one step (paper §3.1-3.2)", fontsize=10)
+    ax.text(3.05, 4.02, "the detailizer (trained)", ha="center", va="bottom", fontsize=fs, color=blue)
+    ax.legend(handles=[Line2D([], [], color="0.2", label="the paper's method (package defaults)"),
+                       Line2D([], [], color=toy, ls="--", label="toy preset (configs/toy.json): ISM, notes in purple")],
+              loc="upper center", bbox_to_anchor=(0.5, 1.0), ncol=2, fontsize=fs, frameon=False)
+    ax.set_title("ART-DECO training: one step (paper §3.1-3.2) and the toy preset's departures", fontsize=10, pad=16)
     fig.tight_layout()
     return fig
