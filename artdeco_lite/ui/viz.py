@@ -261,7 +261,7 @@ def pipeline_figure(figsize=(13.5, 6.0)):
     from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 
     fig, ax = plt.subplots(figsize=figsize)
-    ax.set_xlim(0, 14.75); ax.set_ylim(-0.35, 5.75); ax.axis("off")
+    ax.set_xlim(0, 14.95); ax.set_ylim(-0.35, 5.75); ax.axis("off")
     colours = {"data": "#e8e8e8", "net": "#cfe2ff", "fixed": "#fde2c4", "prior": "#f8d0d0", "loss": "#d4f0d4"}
     toy, blue, fs = "#7b2fa8", "tab:blue", 8  # the toy preset's colour; the backward pass; the font size (>= 8 pt)
 
@@ -331,7 +331,7 @@ def pipeline_figure(figsize=(13.5, 6.0)):
     arrow(v, coarse, rad=0.3, horizontal=True); arrow(coarse, reg, r"$\hat m_i$", dy=0.02)
     arrow(l_ism, total, ls="--", colour=toy)
     ax.add_patch(FancyArrowPatch((14.4, 4.85), (14.4, 1.5), arrowstyle="-|>", mutation_scale=11, lw=1,
-                                 color="0.2", connectionstyle="arc3,rad=-0.25"))
+                                 color="0.2", connectionstyle="arc3,rad=-0.12"))
     arrow(reg, total)
     # ---- the backward pass
     ax.plot([12.45, 12.45, 3.75], [1.07, -0.05, -0.05], ls="--", lw=1, color=blue)  # back to the CNNs
