@@ -11,7 +11,6 @@ CNN produces the grid.
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 from typing import NamedTuple
 
@@ -50,8 +49,10 @@ def optimize_per_shape(coarse, guidance: Guidance, prompt: str | None = None, st
     lr : float
         Adam learning rate of the raw grids (a grid needs a far larger lr than network weights).
     config : TrainConfig, optional
-        Render size, samples, CFG, SDS form, background, seed, device, ... (``width`` and the stage fields are
-        ignored). ``overrides`` replace its fields.
+        Render size, samples, the SDS and mask-loss sections, background, seed, device, ... (the detailizer's heads
+        but its ``mask_dilate``, the optimiser section and the stage fields are ignored); default
+        ``TrainConfig(k=k of coarse)``, the paper's method. ``overrides`` replace its fields (keys as in
+        :meth:`TrainConfig.replace`).
 
     Returns
     -------
@@ -62,7 +63,7 @@ def optimize_per_shape(coarse, guidance: Guidance, prompt: str | None = None, st
     changes = dict(overrides, steps=steps)
     if prompt is not None:
         changes["prompt"] = prompt
-    cfg = dataclasses.replace(cfg, **changes)
+    cfg = cfg.replace(**changes)
     if v_np.shape[0] != cfg.k:
         raise ValueError(f"coarse has k = {v_np.shape[0]} but config.k = {cfg.k}")
     if not lr > 0:
@@ -71,13 +72,14 @@ def optimize_per_shape(coarse, guidance: Guidance, prompt: str | None = None, st
     guidance.to(device).eval().requires_grad_(False)
     cond = guidance.encode_prompt([cfg.prompt]).to(device)
     v = torch.from_numpy(v_np.astype(np.float32))[None, None].to(device)
-    mask = structure_mask_t(v, cfg.factor, cfg.mask_dilate)
-    target = coarse_target(v, mask, cfg)
-    K = v.shape[-1] * cfg.factor
+    factor = cfg.detailizer.factor
+    mask = structure_mask_t(v, factor, cfg.detailizer.mask_dilate)
+    target = coarse_target(v, mask, cfg.mask_loss)
+    K = v.shape[-1] * factor
     # raw parameters start where an untrained detailizer does: zero logits (density softplus(0), grey albedo)
     raw_density = torch.zeros(1, 1, K, K, K, device=device, requires_grad=True)
     raw_albedo = torch.zeros(1, 3, K, K, K, device=device, requires_grad=True)
-    opt = torch.optim.AdamW([raw_density, raw_albedo], lr=lr, betas=tuple(cfg.betas), eps=cfg.eps,
+    opt = torch.optim.AdamW([raw_density, raw_albedo], lr=lr, betas=tuple(cfg.optim.betas), eps=cfg.optim.eps,
                             weight_decay=0.0)
     sched = CurriculumSchedules(steps, steps)  # one stage: the stage-1 ramps over the whole run
     gen = torch.Generator().manual_seed(cfg.seed)

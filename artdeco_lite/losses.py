@@ -4,14 +4,16 @@ Everything here talks to the prior only through :class:`artdeco_lite.guidance.Gu
 (``schedule``, ``encode_images``, ``predict_noise_cfg``), so the toy prior, :class:`GaussianGuidance` and a
 real MVDream adapter are interchangeable.
 
-Two forms of SDS, both with one diffusion time t per group of ``guidance.num_views`` views (MVDream denoises
-the 4 views of a group jointly at one t), classifier-free guidance (CFG) ``eps = eps_u + s (eps_c - eps_u)``
-and the prior wrapped in ``torch.no_grad`` (it never receives gradients):
+Three forms of SDS (:data:`SDS_FORMS`, chosen by :attr:`SDSConfig.form`), all with one diffusion time t per group
+of ``guidance.num_views`` views (MVDream denoises the 4 views of a group jointly at one t), classifier-free
+guidance (CFG) ``eps = eps_u + s (eps_c - eps_u)`` and the prior wrapped in ``torch.no_grad`` (it never receives
+gradients). Every form takes the same arguments, ``(guidance, rgb, cond, c2w, cfg: SDSConfig, t_range, generator,
+t)``; the defaults (CFG scale, rescale, ...) live in :class:`SDSConfig` only:
 
 * :func:`sds_loss_eps` -- the classic DreamFusion / threestudio form: ``grad = w(t) (eps_hat - eps)``,
   ``target = (x - grad).detach()``, ``loss = 0.5 * sum((x - target)^2) / N``.
-* :func:`sds_loss_ism` -- Interval Score Matching (LucidDreamer, Liang et al. 2024), a DEPARTURE offered for the
-  toy run: x_t is reached by deterministic DDIM *inversion* of the render (unconditional prior), not by fresh
+* :func:`sds_loss_ism` -- Interval Score Matching (LucidDreamer, Liang et al. 2024), a DEPARTURE, the toy
+  preset's: x_t is reached by deterministic DDIM *inversion* of the render (unconditional prior), not by fresh
   noise, and ``grad = w(t) (eps_hat_cfg(x_t, t) - eps_null(x_s, s))`` with s = t - interval. The target then
   sharpens the texture the render already has instead of drawing a new random one every step.
 * :func:`sds_loss_x0` -- the x0-reconstruction form of Eq. (1) (MVDream, official ART-DECO code):
@@ -27,15 +29,72 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 
+from .config_checks import check_types, fail, one_of
 from .guidance import Guidance
 
-__all__ = ["WEIGHTINGS", "SDSOutput", "sample_timesteps", "sds_weight", "sds_loss_eps", "sds_loss_x0", "sds_loss_ism",
-           "ddim_invert", "std_rescale",
-           "sds_loss", "mask_loss", "total_loss"]
+__all__ = ["WEIGHTINGS", "SDS_FORMS", "MASK_TARGETS", "SDSConfig", "MaskLossConfig", "SDSOutput", "sample_timesteps",
+           "sds_weight", "sds_loss_eps", "sds_loss_x0", "sds_loss_ism", "ddim_invert", "std_rescale", "sds_loss",
+           "mask_loss", "total_loss"]
 
 WEIGHTINGS = ("sds", "uniform", "fantasia3d", "sigma_over_alpha")
+MASK_TARGETS = ("coarse", "structure_mask")
+
+
+@dataclass
+class SDSConfig:
+    """The score-distillation loss (Eq. (1)); read by :func:`sds_loss`. Defaults = the official ART-DECO / MVDream
+    code. The toy preset departs in ``form``, ``guidance_scale``, ``recon_std_rescale`` and ``t_range``
+    (``artdeco_lite/configs/toy.json`` says why)."""
+
+    form: str = "x0"  # Eq. (1), x0-reconstruction (official); "eps" classic SDS; "ism" Interval Score Matching
+    guidance_scale: float = 50.0  # CFG scale s (official MVDream: 50)
+    weighting: str = "sds"  # w(t) of the eps form only (threestudio default 1 - abar_t); see :data:`WEIGHTINGS`
+    recon_std_rescale: float = 0.5  # x0 and ism forms: blend r of the std-rescaled target (official 0.5, x0 form)
+    t_range: tuple[float, float] | None = None  # t ~ U(t_min, t_max) every step; None = the official ramps
+    # (t_min 0.98 -> 0.02, t_max 0.98 -> 0.5 over the first 16 % of the steps, :mod:`artdeco_lite.schedules`)
+    ism_interval: float = 0.08  # ism only: s = t - 0.08 T (LucidDreamer delta_t = 80 of 1000)
+    ism_inversion_steps: int = 2  # ism only: unconditional DDIM steps from the render to x_s (LucidDreamer <= 5)
+
+    def __post_init__(self):
+        check_types(self, {"t_range": tuple}, optional=("t_range",))
+        one_of(self, "form", SDS_FORMS)
+        one_of(self, "weighting", WEIGHTINGS)
+        if not self.guidance_scale >= 0:
+            fail(self, "guidance_scale", "must be >= 0")
+        if not 0.0 <= self.recon_std_rescale <= 1.0:
+            fail(self, "recon_std_rescale", "must lie in [0, 1]")
+        if self.t_range is not None:
+            try:
+                self.t_range = tuple(float(x) for x in self.t_range)
+            except (TypeError, ValueError):
+                fail(self, "t_range", "must be None or two numbers (t_min, t_max)")
+            if len(self.t_range) != 2 or not 0.0 < self.t_range[0] <= self.t_range[1] < 1.0:
+                fail(self, "t_range", "must be None or (t_min, t_max) with 0 < t_min <= t_max < 1")
+        if not 0.0 < self.ism_interval < 1.0 or self.ism_inversion_steps < 1:
+            raise ValueError(f"SDSConfig.ism_interval must lie in (0, 1) and ism_inversion_steps be >= 1; got "
+                             f"{self.ism_interval}, {self.ism_inversion_steps}")
+
+
+@dataclass
+class MaskLossConfig:
+    """The mask regulariser (Eq. (2)) and its weight lambda_reg (Eq. (3)); read by the trainer. Defaults = the
+    official code (the toy preset departs in all three, ``artdeco_lite/configs/toy.json``)."""
+
+    lambda_reg_scale: float = 1.0  # lambda_reg(step) = scale * the official schedule (1e4 -> 10 in stage 1,
+    # 1e3 -> 10 in stage 2); the Table 2 ablation varies it (0 = no mask loss)
+    outside_weight: float = 1.0  # weight of Eq. (2)'s squared error where the opacity exceeds m_hat (growth
+    # outside the coarse silhouette); carving keeps weight 1 (1 = the paper's symmetric Eq. (2))
+    target: str = "structure_mask"  # m_hat rendered from the structure mask v_m (official) or from the
+    # nearest-upsampled coarse voxels ("coarse", the paper text: "the rendered mask from the input coarse voxels")
+
+    def __post_init__(self):
+        check_types(self)
+        one_of(self, "target", MASK_TARGETS)
+        if not 0.0 <= self.lambda_reg_scale:
+            fail(self, "lambda_reg_scale", "must be a finite number >= 0")
+        if not self.outside_weight >= 0:
+            fail(self, "outside_weight", "must be >= 0 (1 = the paper's symmetric Eq. (2))")
 
 
 @dataclass
@@ -114,16 +173,18 @@ def _check_inputs(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w
     return b, cond_n
 
 
-def _prepare(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t):
+def _prepare(guidance, rgb, cond, c2w, cfg: SDSConfig, t_range, generator, t):
     """Shared by every form: validate, encode, pick one t per view group.
 
     Returns x (N,C,h,w, differentiable), cond (N, ...), t (B,), t per image (N,).
     """
     b, cond_n = _check_inputs(guidance, rgb, cond, c2w)
-    if not guidance_scale >= 0:
-        raise ValueError(f"guidance_scale must be >= 0; got {guidance_scale!r}")
     x = guidance.encode_images(rgb.float())  # (N, C, h, w) in the prior's space
     if t is None:
+        t_range = t_range if t_range is not None else cfg.t_range
+        if t_range is None:
+            raise ValueError("SDS needs t_range = (t_min, t_max) (the schedule's at this step), SDSConfig.t_range "
+                             "or fixed timesteps t")
         t = sample_timesteps(t_range, b, guidance.schedule.num_steps, generator)
     t = torch.as_tensor(t, dtype=torch.long).reshape(-1)
     if t.shape[0] != b:
@@ -132,47 +193,34 @@ def _prepare(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t):
     return x, cond_n, t, t_img
 
 
-def _denoise(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t):
+def _denoise(guidance, rgb, cond, c2w, cfg: SDSConfig, t_range, generator, t):
     """Shared part of the x0 and eps forms: :func:`_prepare`, add fresh noise, run the prior with CFG (no grad).
 
     Returns x (N,C,h,w, differentiable), t (B,), t per image (N,), eps, x_t, eps_cfg, eps_text.
     """
-    x, cond_n, t, t_img = _prepare(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t)
+    x, cond_n, t, t_img = _prepare(guidance, rgb, cond, c2w, cfg, t_range, generator, t)
     gen_device = generator.device if generator is not None else "cpu"
     with torch.no_grad():  # the prior is frozen: no graph through it, ever
         eps = torch.randn(x.shape, generator=generator, device=gen_device).to(x.device, x.dtype)
         x_t = guidance.schedule.add_noise(x.detach(), eps, t_img)
-        eps_cfg, eps_text, _ = guidance.predict_noise_cfg(x_t, t_img, cond_n, c2w, guidance_scale)
+        eps_cfg, eps_text, _ = guidance.predict_noise_cfg(x_t, t_img, cond_n, c2w, cfg.guidance_scale)
     return x, t, t_img, eps, x_t, eps_cfg, eps_text
 
 
-def _finish(x: torch.Tensor, target: torch.Tensor, t: torch.Tensor, x0_hat: torch.Tensor,
-            target_clip: float = 0.0) -> SDSOutput:
-    """loss = 0.5 * sum((x - target)^2) / N with a detached target, so d loss / d x = (x - target) / N.
-
-    ``target_clip`` c > 0 (DEPARTURE, issue 11; 0 = off = the paper): clip the target to the colours
-    [c, 1 - c], i.e. [2c - 1, 1 - 2c] in a pixel-space prior's [-1, 1] (DDPM's "clip x0"). At CFG 7.5 the
-    ISM target asks for colours beyond [0, 1] on 4-21 % of the shipped detailizers' pixel channels; a sigmoid
-    albedo can only chase them with ever larger logits (Adam steps do not shrink with the gradient), and the
-    saturated albedo then has no gradient left (data/README.md, "Albedo saturation")."""
+def _finish(x: torch.Tensor, target: torch.Tensor, t: torch.Tensor, x0_hat: torch.Tensor) -> SDSOutput:
+    """loss = 0.5 * sum((x - target)^2) / N with a detached target, so d loss / d x = (x - target) / N."""
     target = torch.nan_to_num(target.detach())
-    if target_clip:
-        if not 0.0 < target_clip < 0.5 or x.shape[1] != 3:
-            raise ValueError(f"target_clip needs 0 < c < 0.5 and a pixel-space prior (3 channels); got c = "
-                             f"{target_clip!r}, {x.shape[1]} channels")
-        target = target.clamp(2.0 * target_clip - 1.0, 1.0 - 2.0 * target_clip)
     loss = 0.5 * ((x - target) ** 2).sum() / x.shape[0]
     grad = (x - target).detach()
     return SDSOutput(loss, t, grad, float(grad.norm()), x0_hat.detach())
 
 
 def sds_loss_eps(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: torch.Tensor | None,
-                 t_range: tuple[float, float] = (0.02, 0.98), guidance_scale: float = 50.0,
-                 weighting: str = "sds", generator: torch.Generator | None = None,
-                 t: torch.Tensor | None = None, target_clip: float = 0.0) -> SDSOutput:
-    """Classic SDS (DreamFusion; threestudio): ``grad = w(t) (eps_hat_cfg - eps)``.
+                 cfg: SDSConfig | None = None, t_range: tuple[float, float] | None = None,
+                 generator: torch.Generator | None = None, t: torch.Tensor | None = None) -> SDSOutput:
+    """Classic SDS (DreamFusion; threestudio): ``grad = w(t) (eps_hat_cfg - eps)``, w = ``cfg.weighting``.
 
-    Parameters
+    Parameters (the same for every form, :func:`sds_loss`)
     ----------
     guidance : Guidance
     rgb : Tensor (N, 3, H, W) in [0, 1]
@@ -181,47 +229,43 @@ def sds_loss_eps(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w:
         ``guidance.encode_prompt`` output, broadcast to one row per image.
     c2w : Tensor (N, 4, 4) or None
         Camera-to-world matrices (for a camera-conditioned prior such as MVDream).
-    t_range : (t_min, t_max)
-        Fractions of the diffusion steps T; t is drawn uniformly per group.
-    guidance_scale : float
-        CFG scale s (official: 50).
-    weighting : one of :data:`WEIGHTINGS`
+    cfg : SDSConfig, optional
+        CFG scale, weighting, rescale, ISM settings (None: ``SDSConfig()``, the official values).
+    t_range : (t_min, t_max), optional
+        Fractions of the diffusion steps T; t is drawn uniformly per group (None: ``cfg.t_range``).
     generator : torch.Generator, optional
         Source of t and eps (for reproducible runs).
     t : Tensor (B,), optional
         Fixed timesteps instead of sampling (tests, teaching).
     """
-    x, t, t_img, eps, x_t, eps_cfg, _ = _denoise(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t)
-    w = sds_weight(weighting, guidance, t_img, like=x)
+    cfg = cfg if cfg is not None else SDSConfig()
+    x, t, t_img, eps, x_t, eps_cfg, _ = _denoise(guidance, rgb, cond, c2w, cfg, t_range, generator, t)
+    w = sds_weight(cfg.weighting, guidance, t_img, like=x)
     grad = torch.nan_to_num(w * (eps_cfg - eps))
     x0_hat = guidance.schedule.predict_x0(x_t, eps_cfg, t_img)
-    return _finish(x, x.detach() - grad, t, x0_hat, target_clip)
+    return _finish(x, x.detach() - grad, t, x0_hat)
 
 
 def sds_loss_x0(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: torch.Tensor | None,
-                t_range: tuple[float, float] = (0.02, 0.98), guidance_scale: float = 50.0,
-                recon_std_rescale: float = 0.5, generator: torch.Generator | None = None,
-                t: torch.Tensor | None = None, target_clip: float = 0.0) -> SDSOutput:
+                cfg: SDSConfig | None = None, t_range: tuple[float, float] | None = None,
+                generator: torch.Generator | None = None, t: torch.Tensor | None = None) -> SDSOutput:
     """x0-reconstruction SDS, paper Eq. (1) / official code: ``loss = 0.5 * sum((x - x0_hat.detach())^2) / N``.
 
-    ``x0_hat`` is reconstructed from the CFG noise estimate. With ``recon_std_rescale = r > 0`` it is replaced by
-    ``r * x0_hat * std(x0_hat_text) / std(x0_hat) + (1 - r) * x0_hat``, the std taken over each view group
+    ``x0_hat`` is reconstructed from the CFG noise estimate. With ``cfg.recon_std_rescale = r > 0`` it is replaced
+    by ``r * x0_hat * std(x0_hat_text) / std(x0_hat) + (1 - r) * x0_hat``, the std taken over each view group
     (views, channels, pixels; ``x0_hat_text`` uses the text-only estimate). This tames the over-saturation that
     CFG 50 causes. With r = 0 the gradient is exactly SDS with ``w(t) = sigma_t / alpha_t``.
 
-    Parameters are those of :func:`sds_loss_eps`, with ``recon_std_rescale`` in [0, 1] (official: 0.5) in place
-    of ``weighting``.
+    Parameters are those of :func:`sds_loss_eps`.
     """
-    if not 0.0 <= recon_std_rescale <= 1.0:
-        raise ValueError(f"recon_std_rescale must lie in [0, 1]; got {recon_std_rescale!r}")
-    x, t, t_img, eps, x_t, eps_cfg, eps_text = _denoise(guidance, rgb, cond, c2w, t_range, guidance_scale,
-                                                          generator, t)
+    cfg = cfg if cfg is not None else SDSConfig()
+    x, t, t_img, eps, x_t, eps_cfg, eps_text = _denoise(guidance, rgb, cond, c2w, cfg, t_range, generator, t)
     sched = guidance.schedule
     x0_hat = sched.predict_x0(x_t, eps_cfg, t_img)  # (N, C, h, w)
-    if recon_std_rescale > 0:
+    if cfg.recon_std_rescale > 0:
         x0_hat = std_rescale(x0_hat, sched.predict_x0(x_t, eps_text, t_img), int(guidance.num_views),
-                             recon_std_rescale)
-    return _finish(x, x0_hat, t, x0_hat, target_clip)
+                             cfg.recon_std_rescale)
+    return _finish(x, x0_hat, t, x0_hat)
 
 
 def std_rescale(target: torch.Tensor, target_text: torch.Tensor, num_views: int, r: float) -> torch.Tensor:
@@ -251,67 +295,58 @@ def ddim_invert(guidance: Guidance, x: torch.Tensor, t_from: torch.Tensor, t_to:
 
 
 def sds_loss_ism(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: torch.Tensor | None,
-                 t_range: tuple[float, float] = (0.02, 0.5), guidance_scale: float = 7.5, interval: float = 0.08,
-                 inversion_steps: int = 2, generator: torch.Generator | None = None,
-                 t: torch.Tensor | None = None, recon_std_rescale: float = 0.0,
-                 target_clip: float = 0.0) -> SDSOutput:
+                 cfg: SDSConfig | None = None, t_range: tuple[float, float] | None = None,
+                 generator: torch.Generator | None = None, t: torch.Tensor | None = None) -> SDSOutput:
     """Interval Score Matching (LucidDreamer, Liang et al. CVPR 2024, Eq. (13)); DEPARTURE from the paper's SDS.
 
-    x_0 (the render) is inverted with unconditional DDIM to x_s (``inversion_steps`` steps, s = t - interval T),
-    then one more inversion step gives x_t. ``grad = w(t) (eps_cfg(x_t, t) - eps_null(x_s, s))`` with
-    ``w = sigma_t / alpha_t`` (the x0 form's weight, so the lr of the x0 form carries over). No fresh noise: two
-    steps that see the same render see the same x_t, and the target does not re-draw a random texture phase.
-    Costs ``inversion_steps + 1`` unconditional prior calls on top of the CFG pair.
-
-    Parameters are those of :func:`sds_loss_eps`, plus ``interval`` (fraction of T; official delta_t = 80 of 1000
-    -> 0.08), ``inversion_steps`` (official up to 5 steps of 200; our t <= 0.5 T needs 2) and
-    ``recon_std_rescale`` (as in :func:`sds_loss_x0`, applied to the target ``x - grad``; LucidDreamer has none).
+    x_0 (the render) is inverted with unconditional DDIM to x_s (``cfg.ism_inversion_steps`` steps,
+    s = t - ``cfg.ism_interval`` T), then one more inversion step gives x_t.
+    ``grad = w(t) (eps_cfg(x_t, t) - eps_null(x_s, s))`` with ``w = sigma_t / alpha_t`` (the x0 form's weight, so the
+    lr of the x0 form carries over). No fresh noise: two steps that see the same render see the same x_t, and the
+    target does not re-draw a random texture phase. Costs ``ism_inversion_steps + 1`` unconditional prior calls on
+    top of the CFG pair. ``cfg.recon_std_rescale`` is applied as in :func:`sds_loss_x0`, to the target
+    ``x - grad`` (LucidDreamer has none). Parameters are those of :func:`sds_loss_eps`.
     """
-    if not 0.0 < interval < 1.0 or int(inversion_steps) != inversion_steps or inversion_steps < 1:
-        raise ValueError(f"ISM needs 0 < interval < 1 and inversion_steps >= 1; got {interval!r}, {inversion_steps!r}")
-    x, cond_n, t, t_img = _prepare(guidance, rgb, cond, c2w, t_range, guidance_scale, generator, t)
+    cfg = cfg if cfg is not None else SDSConfig()
+    x, cond_n, t, t_img = _prepare(guidance, rgb, cond, c2w, cfg, t_range, generator, t)
     sched = guidance.schedule
-    s_img = (t_img - int(round(interval * sched.num_steps))).clamp(min=0)  # (N,) s = t - delta_t
+    s_img = (t_img - int(round(cfg.ism_interval * sched.num_steps))).clamp(min=0)  # (N,) s = t - delta_t
     null = guidance.null_cond(cond_n.device)
     null = null.expand(x.shape[0], *null.shape[1:]) if null.shape[0] == 1 else null
     with torch.no_grad():
-        x_s, _ = ddim_invert(guidance, x.detach(), torch.zeros_like(s_img), s_img, null, c2w, int(inversion_steps))
+        x_s, _ = ddim_invert(guidance, x.detach(), torch.zeros_like(s_img), s_img, null, c2w, cfg.ism_inversion_steps)
         x_t, eps_s = ddim_invert(guidance, x_s, s_img, t_img, null, c2w, 1)  # eps_s = eps_null(x_s, s)
-        eps_cfg, eps_text, _ = guidance.predict_noise_cfg(x_t, t_img, cond_n, c2w, guidance_scale)
+        eps_cfg, eps_text, _ = guidance.predict_noise_cfg(x_t, t_img, cond_n, c2w, cfg.guidance_scale)
         a, sg = sched.alpha_sigma(t_img, like=x)
         target = x.detach() - torch.nan_to_num((sg / a) * (eps_cfg - eps_s))
-        if recon_std_rescale > 0:  # as in the x0 form: the text-only target's std per group
+        if cfg.recon_std_rescale > 0:  # as in the x0 form: the text-only target's std per group
             target_text = x.detach() - torch.nan_to_num((sg / a) * (eps_text - eps_s))
-            target = std_rescale(target, target_text, int(guidance.num_views), recon_std_rescale)
+            target = std_rescale(target, target_text, int(guidance.num_views), cfg.recon_std_rescale)
         x0_hat = sched.predict_x0(x_t, eps_cfg, t_img)
-    return _finish(x, target, t, x0_hat, target_clip)
+    return _finish(x, target, t, x0_hat)
 
 
-SDS_FORMS = ("x0", "eps", "ism")
+SDS_FORMS = {"x0": sds_loss_x0, "eps": sds_loss_eps, "ism": sds_loss_ism}  # SDSConfig.form -> the loss
 
 
-def sds_loss(form: str, guidance: Guidance, rgb, cond, c2w, *, t_range, guidance_scale, generator=None,
-             weighting: str = "sds", recon_std_rescale: float = 0.5, t=None, ism_interval: float = 0.08,
-             ism_inversion_steps: int = 2, target_clip: float = 0.0) -> SDSOutput:
-    """Dispatch to :func:`sds_loss_x0` (``form="x0"``, official), :func:`sds_loss_eps` (``form="eps"``) or
-    :func:`sds_loss_ism` (``form="ism"``)."""
-    if form == "x0":
-        return sds_loss_x0(guidance, rgb, cond, c2w, t_range, guidance_scale, recon_std_rescale, generator, t,
-                           target_clip)
-    if form == "eps":
-        return sds_loss_eps(guidance, rgb, cond, c2w, t_range, guidance_scale, weighting, generator, t, target_clip)
-    if form == "ism":
-        return sds_loss_ism(guidance, rgb, cond, c2w, t_range, guidance_scale, ism_interval, ism_inversion_steps,
-                            generator, t, recon_std_rescale, target_clip)
-    raise ValueError(f"SDS form must be one of {SDS_FORMS}; got {form!r}")
+def sds_loss(guidance: Guidance, rgb: torch.Tensor, cond: torch.Tensor, c2w: torch.Tensor | None, cfg: SDSConfig,
+             t_range: tuple[float, float] | None = None, generator: torch.Generator | None = None,
+             t: torch.Tensor | None = None) -> SDSOutput:
+    """L_SDS of Eq. (1) in the form ``cfg.form`` (:data:`SDS_FORMS`: "x0" official, "eps" classic, "ism"); the
+    arguments are those of :func:`sds_loss_eps` (``t_range``: this step's, from the schedule, None =
+    ``cfg.t_range``)."""
+    if not isinstance(cfg, SDSConfig):
+        raise TypeError(f"sds_loss takes an SDSConfig as cfg; got {type(cfg).__name__}")
+    return SDS_FORMS[cfg.form](guidance, rgb, cond, c2w, cfg, t_range, generator, t)
 
 
 def mask_loss(opacity: torch.Tensor, coarse_opacity: torch.Tensor, outside_weight: float = 1.0) -> torch.Tensor:
     """Eq. (2): ``L_reg = mean((m - m_hat)^2)`` between the rendered opacity of the detailed shape and that of the
     coarse voxels from the same cameras. Both (N, 1, H, W) (any equal shapes).
 
-    ``outside_weight`` (DEPARTURE, issue 11; 1 = the paper): the weight of the pixels where ``m > m_hat``, i.e.
-    material seen outside the coarse silhouette (growth); pixels where ``m < m_hat`` (carving) keep weight 1.
+    ``outside_weight`` (:attr:`MaskLossConfig.outside_weight`; 1 = the paper): the weight of the pixels where
+    ``m > m_hat``, i.e. material seen outside the coarse silhouette (growth); pixels where ``m < m_hat`` (carving)
+    keep weight 1.
     """
     if opacity.shape != coarse_opacity.shape:
         raise ValueError(f"opacity {tuple(opacity.shape)} and coarse_opacity {tuple(coarse_opacity.shape)} "
@@ -320,22 +355,6 @@ def mask_loss(opacity: torch.Tensor, coarse_opacity: torch.Tensor, outside_weigh
         raise ValueError(f"outside_weight must be >= 0; got {outside_weight!r}")
     err = opacity.float() - coarse_opacity.float().detach()
     return (torch.where(err > 0, float(outside_weight), 1.0) * err ** 2).mean()
-
-
-def albedo_bound_loss(albedo: torch.Tensor, mask: torch.Tensor, bound: float) -> torch.Tensor:
-    """DEPARTURE (issue 11, experiment): ``mean(relu(|logit(albedo)| - bound)^2)`` over the masked voxels' channels.
-
-    albedo (B, 3, K, K, K) = sigmoid of the network's logits, mask (B, 1, K, K, K) = v_m. Zero while every logit lies
-    in [-bound, bound] (albedo in [sigmoid(-bound), sigmoid(bound)]: 0.018-0.982 at 4); beyond, a restoring force.
-    The prior sees the render at 32 px, the average of 2x2 pixels of the 64 px render: directions the average does
-    not see get no SDS gradient, and a sigmoid albedo drifts there into saturation, where it has no gradient left.
-    """
-    if not bound > 0:
-        raise ValueError(f"bound must be > 0; got {bound!r}")
-    logit = torch.logit(albedo.float().clamp(1e-6, 1.0 - 1e-6))
-    excess = F.relu(logit.abs() - float(bound)) ** 2
-    m = (mask > 0).expand_as(excess)
-    return excess[m].mean() if m.any() else excess.sum() * 0.0
 
 
 def total_loss(l_sds: torch.Tensor, l_reg: torch.Tensor, lambda_reg: float) -> torch.Tensor:

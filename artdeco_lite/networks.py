@@ -31,9 +31,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .checkpointing import atomic_torch_save
+from .config_checks import check_types, drop_retired, fail, one_of
 from .voxels import DILATE_MODES, MAX_K, check_grid_size, dilate_t, structure_mask_t, validate_voxels
 
-__all__ = ["UpsampleCNN", "DetailizerConfig", "DetailizerOutput", "Detailizer", "receptive_field_of"]
+__all__ = ["UpsampleCNN", "DENSITY_ACTIVATIONS", "DetailizerConfig", "DetailizerOutput", "Detailizer", "receptive_field_of"]
 
 COARSE_DILATIONS = (1, 2, 2, 1, 1)  # official DECORGAN encoder dilations
 COARSE_WIDTHS = (1, 2, 4, 4, 8)  # multiples of w for the five coarse convs (64,128,256,256,512 at w=64)
@@ -172,41 +173,76 @@ def receptive_field_of(layers) -> int:
     return max(-lo, hi)
 
 
+DENSITY_ACTIVATIONS = ("softplus", "sigmoid")  # §3.1's softplus (paper, official); sigmoid: bounded, the toy preset
+
+
 @dataclass
 class DetailizerConfig:
-    """Hyper-parameters of the detailizer (paper §3.1 + supplementary)."""
+    """Hyper-parameters of the detailizer (paper §3.1 + supplementary). Defaults = the paper's plain heads (softplus
+    density from G_d alone) with the official stage-1 mask, at a CPU scale (``width``, marked SCALE). The other
+    fields are the toy preset's named departures (``artdeco_lite/configs/toy.json``); 0 turns each one off."""
 
-    width: int = 8  # w, channels of the first conv; the paper / official code use 64 (toy default: 8)
+    width: int = 8  # SCALE: w, channels of the first conv (paper / official 64)
     factor: int = 4  # K / k; fixed by the two x2 transposed convs (paper: 32 -> 128)
-    mask_dilate: str = "coarse"  # structure mask: paper text "coarse"; official code "fine" (stage 1) / "none" (stage 2)
-    density_bias: float = 0.0  # added to G_d's logits before softplus; official: none (0.0)
-    density_activation: str = "softplus"  # "softplus" (paper) or "sigmoid": v_d = density_scale * sigmoid(G_d + b) * v_m
-    density_scale: float = 1.0  # v_d = density_scale * softplus(G_d + density_bias) * v_m (official: 1)
-    coord_features: int = 0  # DEPARTURE (issue 11): Fourier frequencies per axis of the fine coordinates; 0 = off
-    shell_bias: float = 0.0  # DEPARTURE (issue 11): subtracted from G_d's logits outside the upsampled coarse voxels
-    # (the dilation shell of v_m), so training starts from the coarse shape and SDS may still grow material there
-    solid_interior: int = 0  # DEPARTURE (issue 11): fine voxels deeper than this inside the upsampled coarse shape get
-    # density >= density_scale (sigmoid) / 50 (softplus); renders never see them, so nothing else pins them (0 = off)
-    pos_grid: int = 0  # DEPARTURE (issue 11): side K of learned world-space logit grids added to G_d / G_a (0 = off)
-    pos_grid_mode: str = "full"  # "full": K^3 grids; "triplane": sum of xy, xz, yz planes (K^2 each, generalises more);
-    # "sides": the two vertical planes xz + yz only (an xy plane is constant along z: it paints vertical streaks)
-    pos_grid_cell: int = 1  # DEPARTURE (issue 11): texel size of those grids in fine voxels; c > 1 stores (K/c)-sided
-    # grids, upsampled (bi/trilinear, periodic) to K: no detail finer than c voxels, i.e. no per-voxel speckle
+    mask_dilate: str = "fine"  # structure mask v_m: official stage 1 "fine" (one fine voxel); the paper text
+    # "coarse" (one coarse voxel), the official stage 2 "none"
+    density_activation: str = "softplus"  # v'_d = softplus(G_d + bias) (§3.1, official), or "sigmoid":
+    # v_d = density_scale * sigmoid(G_d + bias) * v_m, bounded (:data:`DENSITY_ACTIVATIONS`)
+    density_scale: float = 1.0  # multiplies the activation (official: 1)
+    density_bias: float = 0.0  # added to G_d's logits before the activation (official: none, 0)
+    coord_features: int = 0  # sin/cos features of the fine coordinates per axis, mixed in after the last upsampling
+    # (CoordConv-like; 0 = off = paper)
+    shell_bias: float = 0.0  # subtracted from G_d's logits in the dilation shell of v_m (outside the upsampled
+    # coarse voxels), so training starts from the coarse shape (0 = off = paper)
+    solid_interior: int = 0  # fine voxels deeper than this inside the upsampled coarse shape get a full density
+    # floor (density_scale with sigmoid, 50 with softplus): renders never see them (0 = off = paper)
+    pos_grid: int = 0  # side K of learned world-space logit planes (a triplane: xy + xz + yz, summed) added to G_d
+    # and G_a; zero init = the plain CNN at step 0 (0 = off = paper)
+    pos_grid_cell: int = 1  # texel size of those planes in fine voxels: (K/c)-sided planes, bilinearly upsampled
+    # (periodic) to K, so no detail finer than c voxels (1 = a texel per voxel)
     leaky_slope: float = 0.02  # LeakyReLU negative slope (official: 0.02)
     albedo_channels: int = 3  # RGB
 
+    RETIRED = {"pos_grid_mode": "triplane"}  # retired keys of old configs -> their off value (from_dict)
+
     def __post_init__(self):
-        if int(self.width) != self.width or self.width < 1:
-            raise ValueError(f"width must be a positive integer; got {self.width!r}")
+        check_types(self)
+        if self.width < 1:
+            fail(self, "width", "must be a positive integer")
         if self.factor != 4:
-            raise ValueError(f"factor is fixed to 4 by the architecture (two x2 transposed convs); got {self.factor!r}")
-        if self.mask_dilate not in DILATE_MODES:
-            raise ValueError(f"mask_dilate must be one of {DILATE_MODES}; got {self.mask_dilate!r}")
-        if self.pos_grid_mode not in POS_GRID_MODES:
-            raise ValueError(f"pos_grid_mode must be one of {POS_GRID_MODES}; got {self.pos_grid_mode!r}")
+            fail(self, "factor", "is fixed to 4 by the architecture (two x2 transposed convs)")
+        one_of(self, "mask_dilate", DILATE_MODES)
+        one_of(self, "density_activation", DENSITY_ACTIVATIONS)
+        for name in ("pos_grid", "coord_features", "solid_interior"):
+            if getattr(self, name) < 0:
+                fail(self, name, "must be an integer >= 0 (0 = off)")
         c = self.pos_grid_cell
-        if int(c) != c or c < 1 or (self.pos_grid and self.pos_grid % c):
-            raise ValueError(f"pos_grid_cell must be a positive integer dividing pos_grid ({self.pos_grid}); got {c!r}")
+        if c < 1 or (self.pos_grid and self.pos_grid % c):
+            fail(self, "pos_grid_cell", f"must be a positive integer dividing pos_grid ({self.pos_grid})")
+        if not self.density_scale > 0:
+            fail(self, "density_scale", "must be > 0")
+        if self.shell_bias < 0:
+            fail(self, "shell_bias", "must be >= 0 (0 = off)")
+        if self.albedo_channels < 1 or self.leaky_slope < 0:
+            raise ValueError(f"albedo_channels must be >= 1 and leaky_slope >= 0; got {self.albedo_channels!r}, "
+                             f"{self.leaky_slope!r}")
+
+    @property
+    def pos_grid_mode(self) -> str:
+        """Position planes are always a triplane (read-only; the "full" and "sides" modes are retired)."""
+        return "triplane"
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "DetailizerConfig":
+        """A config dict as saved by :meth:`Detailizer.save` (also of older files): the retired ``pos_grid_mode``
+        loads at "triplane", or at any value without position planes (``pos_grid`` 0); other values raise."""
+        d = dict(d)
+        if not d.get("pos_grid") and "pos_grid_mode" in d:
+            d.pop("pos_grid_mode")  # without planes the mode was never read
+        unknown = sorted(set(d) - {f.name for f in dataclasses.fields(cls)} - set(cls.RETIRED))
+        if unknown:
+            raise ValueError(f"unknown DetailizerConfig field(s) {unknown}")
+        return cls(**drop_retired(d, cls.RETIRED, "detailizer"))
 
 
 class DetailizerOutput(NamedTuple):
@@ -401,7 +437,7 @@ class Detailizer(nn.Module):
         payload = torch.load(os.fspath(path), map_location=map_location, weights_only=True)
         if not isinstance(payload, dict) or not {"config", "state_dict"} <= payload.keys():
             raise ValueError(f"{path} is not a Detailizer checkpoint (expected keys config, state_dict, metadata)")
-        model = cls(DetailizerConfig(**payload["config"]))
+        model = cls(DetailizerConfig.from_dict(payload["config"]))
         model.load_state_dict(payload["state_dict"])
         model.metadata = dict(payload.get("metadata", {}))
         return model

@@ -2,8 +2,8 @@
 
 Files the trainer writes into ``TrainConfig.out_dir`` (next to ``checkpoint.pt``, ``detailizer.pt`` and previews):
 
-- ``config.json``: the resolved :class:`~artdeco_lite.train_config.TrainConfig` (every field), itself a valid
-  ``train --config`` file, so ``python -m artdeco_lite train --config RUN/config.json`` repeats the run;
+- ``config.json``: the resolved :class:`~artdeco_lite.train_config.TrainConfig` (every field, nested by section:
+  ``TrainConfig.to_dict()``), itself a valid ``train --config`` file, so ``python -m artdeco_lite train --config RUN/config.json`` repeats the run;
 - ``metrics.jsonl``: one JSON object per step (step, stage, loss, sds, reg, lambda_reg, t_min, t_max, t, grad_norm,
   shape, time_s), the same dicts as the returned history; plot it with pandas (``pd.read_json(p, lines=True)``) or
   watch it with ``tail -f``. On resume it is rewritten from the checkpoint's history first, so it never holds steps
@@ -13,6 +13,9 @@ Files the trainer writes into ``TrainConfig.out_dir`` (next to ``checkpoint.pt``
 
 :func:`stop_on_signals` turns SIGINT (Ctrl-C) and SIGTERM into a request to stop after the current step, so the
 trainer can write a checkpoint first (:class:`TrainingInterrupted`); a second Ctrl-C stops at once.
+
+:class:`RunFolder` is the folder as the trainer sees it: the checkpoint (write, resume), the log, the previews and
+the stop signal, with the rank-0-writes rule of a several-process run in one place.
 """
 from __future__ import annotations
 
@@ -24,12 +27,14 @@ import signal
 import threading
 from pathlib import Path
 
-from .checkpointing import atomic_write_text
+from . import distributed
+from .checkpointing import (atomic_torch_save, atomic_write_text, capture_rng_state, load_checkpoint,
+                            restore_rng_state, training_state)
 
-__all__ = ["CONFIG_FILE", "METRICS_FILE", "TB_DIR", "RunLog", "TrainingInterrupted", "stop_on_signals",
-           "read_metrics"]
+__all__ = ["CONFIG_FILE", "METRICS_FILE", "TB_DIR", "CHECKPOINT_FILE", "RunLog", "RunFolder", "TrainingInterrupted",
+           "stop_on_signals", "read_metrics", "save_preview"]
 
-CONFIG_FILE, METRICS_FILE, TB_DIR = "config.json", "metrics.jsonl", "tb"
+CONFIG_FILE, METRICS_FILE, TB_DIR, CHECKPOINT_FILE = "config.json", "metrics.jsonl", "tb", "checkpoint.pt"
 logger = logging.getLogger(__name__)
 
 
@@ -121,3 +126,111 @@ def stop_on_signals(enabled: bool = True):
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+def save_preview(path, rgb, opacity, coarse_opacity, title: str = "") -> None:
+    """PNG of the training views: rgb (V,3,H,W) on top, rendered mask vs coarse mask below."""
+    import torch
+    from matplotlib.figure import Figure  # no pyplot: safe in threads and headless
+
+    v = rgb.shape[0]
+    fig = Figure(figsize=(1.6 * v, 3.4))
+    axes = fig.subplots(2, v, squeeze=False)
+    for i in range(v):
+        axes[0, i].imshow(rgb[i].permute(1, 2, 0).clamp(0, 1).cpu().numpy())
+        both = torch.stack([opacity[i, 0], coarse_opacity[i, 0], torch.zeros_like(opacity[i, 0])], -1)
+        axes[1, i].imshow(both.clamp(0, 1).cpu().numpy())  # red = rendered, green = coarse, yellow = both
+        for a in axes[:, i]:
+            a.set_xticks([]), a.set_yticks([])
+    axes[1, 0].set_ylabel("mask: R ours, G coarse", fontsize=7)
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+
+
+class RunFolder:
+    """A run's folder as the trainer sees it (``out_dir`` None: an inert folder that writes nothing).
+
+    ``config`` is the run's ``TrainConfig.to_dict()``; ``ctx`` the :class:`~artdeco_lite.distributed.DistContext`
+    (only rank 0 writes; collectives run on every rank). Wrap the loop in :meth:`open`: inside, the
+    log is open and SIGINT/SIGTERM only set :attr:`stopped`.
+    """
+
+    def __init__(self, out_dir, config: dict, ctx, tensorboard: bool | None = None):
+        self.dir = Path(out_dir) if out_dir is not None else None
+        self.config, self.ctx, self.tensorboard = config, ctx, tensorboard
+        self._log: RunLog | None = None
+        self._stop = _StopRequest()
+
+    @property
+    def checkpoint_path(self) -> Path | None:
+        return self.dir / CHECKPOINT_FILE if self.dir is not None else None
+
+    def load(self, resume) -> tuple[dict, Path]:
+        """The checkpoint to resume from: ``resume`` True -> ``out_dir/checkpoint.pt``, a path -> that file."""
+        if resume is True and self.dir is None:
+            raise ValueError("resume=True needs TrainConfig.out_dir (where checkpoint.pt lives) or a path")
+        path = self.checkpoint_path if resume is True else Path(resume)
+        return load_checkpoint(path), path
+
+    def restore(self, ck: dict, path, model, optimizer, generator) -> tuple[int, list]:
+        """Weights, Adam moments and this rank's RNG states from checkpoint ``ck``; -> (step, history)."""
+        model.load_state_dict(ck["model"])
+        optimizer.load_state_dict(ck["optimizer"])
+        restore_rng_state(distributed.rank_rng_state(ck, self.ctx, path), generator)
+        return int(ck["step"]), list(ck["history"])
+
+    def save_checkpoint(self, step: int, model, optimizer, generator, history: list) -> None:
+        """``checkpoint.pt`` at ``step`` (atomic; every rank's RNG: a collective, so every rank calls it)."""
+        if self.dir is None:
+            return
+        ranks = distributed.gather_rng_states(capture_rng_state(generator), self.ctx)
+        if self.ctx.is_main:  # one writer
+            atomic_torch_save({**training_state(self.config, model, optimizer, generator, step, history), **ranks},
+                              self.checkpoint_path)
+
+    @contextlib.contextmanager
+    def open(self, history: list):
+        """``with run.open(history):`` the loop. The log is rewritten to ``history`` (a resumed run's steps) and kept
+        open (rank 0); SIGINT/SIGTERM only set :attr:`stopped` (:func:`stop_on_signals`)."""
+        with contextlib.ExitStack() as stack:
+            if self.dir is not None and self.ctx.is_main:
+                self._log = RunLog(self.dir, self.config, history, self.tensorboard)
+                stack.callback(self._log.close)
+            self._stop = stack.enter_context(stop_on_signals(enabled=self.dir is not None))
+            try:
+                yield self
+            finally:
+                self._log = None
+
+    def log(self, info: dict) -> None:
+        if self._log is not None:
+            self._log.log(info)
+
+    def preview(self, step: int, views, every: int = 1) -> None:
+        """``preview_<step>.png`` of ``views`` = (rgb, opacity, m_hat, title) when ``step`` is a multiple of
+        ``every`` (0: never)."""
+        if self.dir is not None and self.ctx.is_main and views is not None and every and step % every == 0:
+            save_preview(self.dir / f"preview_{step:06d}.png", *views)
+
+    @property
+    def stopped(self) -> bool:
+        """A signal asked the run to stop (this rank's view; :meth:`agree_to_stop` makes it every rank's)."""
+        return self._stop.requested
+
+    def agree_to_stop(self) -> bool:
+        """Once per step: whether to stop; several processes: a signal that reached one rank stops them all
+        (a collective, every rank calls it)."""
+        if self.ctx.active and self.dir is not None:
+            flag = {"stop": float(self._stop.requested)}
+            distributed.average_scalars(flag, ("stop",), self.ctx)
+            self._stop.signum = self._stop.signum or (signal.SIGTERM if flag["stop"] > 0 else None)
+        return self._stop.requested
+
+    def interrupted(self, step: int) -> TrainingInterrupted:
+        return TrainingInterrupted(step, self.checkpoint_path, self._stop.signum)
+
+    def save_detailizer(self, model) -> None:
+        if self.dir is not None and self.ctx.is_main:
+            model.save(self.dir / "detailizer.pt")

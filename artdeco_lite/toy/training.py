@@ -7,12 +7,15 @@ supplies the toy world's stand-ins for the paper's data: stage 1's one simple sh
 """
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from ..train import TrainConfig, TrainResult
 from ..train import train_detailizer as _train_detailizer
 
 __all__ = ["train_detailizer", "toy_training_shapes"]
+logger = logging.getLogger(__name__)
 
 
 def toy_training_shapes(cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -25,9 +28,17 @@ def toy_training_shapes(cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
     return simple, train
 
 
-def train_detailizer(config: TrainConfig, guidance, shapes=None, stage1_shape=None, **kwargs) -> TrainResult:
+def train_detailizer(config: TrainConfig | None, guidance, shapes=None, stage1_shape=None, **kwargs) -> TrainResult:
     """:func:`artdeco_lite.train.train_detailizer` with the toy world's shapes wherever ``shapes`` /
-    ``stage1_shape`` are not given (same keyword arguments: resume, progress, stop_at)."""
+    ``stage1_shape`` are not given (same keyword arguments: resume, progress, stop_at).
+
+    ``config`` None: ``TrainConfig.preset("toy")``, the recipe of the shipped detailizers (logged). A
+    ``TrainConfig()`` is the paper's method, which the toy prior does not carry (``artdeco_lite/configs/toy.json``).
+    """
+    if config is None:
+        config = TrainConfig.preset("toy")
+        logger.info("no config given: the toy preset (artdeco_lite/configs/toy.json, how data/checkpoints were "
+                    "trained), prompt %r", config.prompt)
     if stage1_shape is None:
         from .shapes import simple_shape
 
