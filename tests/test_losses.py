@@ -4,8 +4,8 @@ import torch
 import torch.nn as nn
 
 from artdeco_lite.guidance import GaussianGuidance, Guidance
-from artdeco_lite.losses import (ddim_invert, mask_loss, sample_timesteps, sds_loss, sds_loss_eps, sds_loss_ism,
-                                 sds_loss_x0, sds_weight, total_loss)
+from artdeco_lite.losses import (SDSConfig, ddim_invert, mask_loss, sample_timesteps, sds_loss, sds_loss_eps,
+                                 sds_loss_ism, sds_loss_x0, sds_weight, total_loss)
 
 PROMPT = "a red chair"
 S0 = 0.1  # prior std
@@ -47,9 +47,10 @@ def test_sds_gradient_matches_gaussian_closed_form(form, scale):
     reps, diff, sd = 64, 0.0, None
     for _ in range(reps):
         if form == "eps":
-            out = sds_loss_eps(guid, rgb, cond, None, (0.02, 0.98), scale, "sds", gen)
+            out = sds_loss_eps(guid, rgb, cond, None, SDSConfig(guidance_scale=scale), (0.02, 0.98), gen)
         else:
-            out = sds_loss_x0(guid, rgb, cond, None, (0.02, 0.98), scale, recon_std_rescale=0.0, generator=gen)
+            out = sds_loss_x0(guid, rgb, cond, None, SDSConfig(guidance_scale=scale, recon_std_rescale=0.0),
+                              (0.02, 0.98), gen)
         mean, sd = closed_form(guid, x, out.t.repeat_interleave(4), scale, form)
         diff = diff + (out.grad - mean) / reps
         assert out.t.shape == (2,) and out.t.dtype == torch.long
@@ -63,7 +64,7 @@ def test_sds_gradient_matches_gaussian_closed_form(form, scale):
 def test_loss_gradient_is_grad_over_n():
     guid = make_guidance()
     rgb = make_rgb()
-    out = sds_loss_eps(guid, rgb, guid.encode_prompt([PROMPT]), None, (0.2, 0.8), 50.0, "sds",
+    out = sds_loss_eps(guid, rgb, guid.encode_prompt([PROMPT]), None, SDSConfig(), (0.2, 0.8),
                        torch.Generator().manual_seed(0))
     out.loss.backward()
     # d loss / d x = grad / N, and x = 2 rgb - 1
@@ -76,9 +77,9 @@ def test_x0_form_equals_eps_form_with_sigma_over_alpha_weight():
     cond = guid.encode_prompt([PROMPT])
     rgb = make_rgb()
     t = torch.tensor([150, 700])
-    a = sds_loss_x0(guid, rgb, cond, None, guidance_scale=50.0, recon_std_rescale=0.0,
+    a = sds_loss_x0(guid, rgb, cond, None, SDSConfig(guidance_scale=50.0, recon_std_rescale=0.0),
                     generator=torch.Generator().manual_seed(5), t=t)
-    b = sds_loss_eps(guid, rgb, cond, None, guidance_scale=50.0, weighting="sigma_over_alpha",
+    b = sds_loss_eps(guid, rgb, cond, None, SDSConfig(guidance_scale=50.0, weighting="sigma_over_alpha"),
                      generator=torch.Generator().manual_seed(5), t=t)
     torch.testing.assert_close(a.grad, b.grad, rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(a.loss, b.loss, rtol=1e-4, atol=1e-4)
@@ -91,7 +92,7 @@ def test_recon_std_rescale_matches_text_branch_std_per_group():
     t = torch.tensor([300, 800])
 
     def run(scale, r):
-        return sds_loss_x0(guid, rgb, cond, None, guidance_scale=scale, recon_std_rescale=r,
+        return sds_loss_x0(guid, rgb, cond, None, SDSConfig(guidance_scale=scale, recon_std_rescale=r),
                            generator=torch.Generator().manual_seed(9), t=t).x0_hat
 
     text_only = run(1.0, 0.0)  # same eps: x0_hat from eps_text
@@ -127,8 +128,8 @@ def test_gradient_reaches_generator_not_prior(form):
     gen_net = nn.Sequential(nn.Conv2d(3, 8, 3, padding=1), nn.ReLU(), nn.Conv2d(8, 3, 3, padding=1))
     z = torch.randn(4, 3, 16, 16)
     rgb = torch.sigmoid(gen_net(z))
-    out = sds_loss(form, prior, rgb, prior.encode_prompt(["a chair"]), torch.eye(4).expand(4, 4, 4),
-                   t_range=(0.1, 0.9), guidance_scale=50.0, generator=torch.Generator().manual_seed(0))
+    out = sds_loss(prior, rgb, prior.encode_prompt(["a chair"]), torch.eye(4).expand(4, 4, 4), SDSConfig(form=form),
+                   (0.1, 0.9), torch.Generator().manual_seed(0))
     out.loss.backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in gen_net.parameters())
     assert all(p.grad is None for p in prior.parameters())
@@ -190,23 +191,29 @@ def test_bad_inputs_raise_clear_errors():
     cond = guid.encode_prompt([PROMPT])
     rgb = make_rgb(n=8)
     with pytest.raises(ValueError, match="multiple of the prior's num_views"):
-        sds_loss_eps(guid, make_rgb(n=6), cond, None)
+        sds_loss_eps(guid, make_rgb(n=6), cond, None, t_range=(0.1, 0.9))
     with pytest.raises(ValueError, match="t_range"):
         sds_loss_eps(guid, rgb, cond, None, t_range=(0.8, 0.2))
+    with pytest.raises(ValueError, match="t_range"):  # no range: the schedule's, SDSConfig.t_range or t
+        sds_loss_eps(guid, rgb, cond, None)
     with pytest.raises(ValueError, match="weighting"):
-        sds_loss_eps(guid, rgb, cond, None, weighting="bogus")
+        SDSConfig(weighting="bogus")
     with pytest.raises(ValueError, match="recon_std_rescale"):
-        sds_loss_x0(guid, rgb, cond, None, recon_std_rescale=1.5)
+        SDSConfig(recon_std_rescale=1.5)
+    with pytest.raises(ValueError, match="SDSConfig.t_range"):
+        SDSConfig(t_range=(0.0, 0.5))
+    with pytest.raises(TypeError, match="SDSConfig"):
+        sds_loss(guid, rgb, cond, None, "x0", (0.1, 0.9))
     with pytest.raises(ValueError, match="cond must have"):
-        sds_loss_x0(guid, rgb, cond.repeat(3), None)
+        sds_loss_x0(guid, rgb, cond.repeat(3), None, t_range=(0.1, 0.9))
     with pytest.raises(ValueError, match="c2w"):
-        sds_loss_x0(guid, rgb, cond, torch.eye(4).expand(3, 4, 4))
+        sds_loss_x0(guid, rgb, cond, torch.eye(4).expand(3, 4, 4), t_range=(0.1, 0.9))
     with pytest.raises(ValueError, match="one entry per view group"):
         sds_loss_x0(guid, rgb, cond, None, t=torch.tensor([1, 2, 3]))
-    with pytest.raises(ValueError, match="SDS form"):
-        sds_loss("v", guid, rgb, cond, None, t_range=(0.1, 0.9), guidance_scale=1.0)
+    with pytest.raises(ValueError, match="SDSConfig.form must be one of"):
+        SDSConfig(form="v")
     with pytest.raises(ValueError, match=r"\(N, 3, H, W\)"):
-        sds_loss_x0(guid, rgb[:, :2], cond, None)
+        sds_loss_x0(guid, rgb[:, :2], cond, None, t_range=(0.1, 0.9))
 
 
 def test_null_prompt_is_encoded_once_not_every_sds_step():
@@ -223,8 +230,7 @@ def test_null_prompt_is_encoded_once_not_every_sds_step():
         for _ in range(5):
             if forget:  # the old behaviour: encode the null prompt at every step
                 g.__dict__.pop("_null_cache", None)
-            out.append(sds_loss("x0", g, rgb, cond, None, t_range=(0.1, 0.9), guidance_scale=7.5,
-                                generator=gen).loss)
+            out.append(sds_loss(g, rgb, cond, None, SDSConfig(guidance_scale=7.5), (0.1, 0.9), gen).loss)
         return torch.stack(out)
 
     means = {"a chair": torch.full((3, 16, 16), 0.5)}
@@ -263,10 +269,10 @@ def test_ism_uses_no_fresh_noise_and_seeks_the_mode():
     cond = guid.encode_prompt([PROMPT])
     rgb = make_rgb()
     t = torch.tensor([300, 120])
-    g1, g2 = (sds_loss_ism(guid, rgb, cond, None, guidance_scale=1.0, t=t,
+    g1, g2 = (sds_loss_ism(guid, rgb, cond, None, SDSConfig(guidance_scale=1.0), t=t,
                            generator=torch.Generator().manual_seed(s)).grad for s in (0, 1))
     assert torch.equal(g1, g2)  # the same render and t give the same gradient, whatever the generator
-    x0_1, x0_2 = (sds_loss_x0(guid, rgb, cond, None, guidance_scale=1.0, t=t,
+    x0_1, x0_2 = (sds_loss_x0(guid, rgb, cond, None, SDSConfig(guidance_scale=1.0), t=t,
                               generator=torch.Generator().manual_seed(s)).grad for s in (0, 1))
     assert not torch.allclose(x0_1, x0_2)  # the x0 form draws fresh noise
     # gradient descent on the image under ISM (a wide Gaussian, std 0.5: few DDIM steps follow its flow closely).
@@ -279,8 +285,9 @@ def test_ism_uses_no_fresh_noise_and_seeks_the_mode():
         x = rgb.detach() * 2 - 1
         gen = torch.Generator().manual_seed(0)
         for _ in range(150):
-            x = x - 2.0 * sds_loss_ism(wide, (x + 1) / 2, wide.encode_prompt([prompt]), None, guidance_scale=1.0,
-                                       generator=gen).grad  # lr 1, d x / d rgb = 2
+            x = x - 2.0 * sds_loss_ism(wide, (x + 1) / 2, wide.encode_prompt([prompt]), None,
+                                       SDSConfig(guidance_scale=1.0, recon_std_rescale=0.0), (0.02, 0.5),
+                                       gen).grad  # lr 1, d x / d rgb = 2
         if prompt == "":
             assert float(x.norm()) < 1e-3 * float(rgb.detach().norm())
         else:
@@ -296,62 +303,21 @@ def test_ism_std_rescale_matches_text_target_std_per_group():
     x = rgb.detach() * 2 - 1
 
     def target(scale, r):  # the target the loss pulls x toward: x - grad
-        return x - sds_loss_ism(guid, rgb, cond, None, guidance_scale=scale, t=t, recon_std_rescale=r).grad
+        return x - sds_loss_ism(guid, rgb, cond, None, SDSConfig(guidance_scale=scale, recon_std_rescale=r), t=t).grad
 
     std = lambda z: z.reshape(2, -1).std(dim=1)  # noqa: E731  per 4-view group
     text_only, raw, full, half = target(1.0, 0.0), target(7.5, 0.0), target(7.5, 1.0), target(7.5, 0.5)
     torch.testing.assert_close(std(full), std(text_only), rtol=1e-4, atol=1e-6)
     assert not torch.allclose(std(raw), std(text_only), rtol=1e-2)
     torch.testing.assert_close(half, 0.5 * (raw + full), rtol=1e-5, atol=1e-5)
-    via_dispatch = sds_loss("ism", guid, rgb, cond, None, t_range=(0.02, 0.5), guidance_scale=7.5, t=t,
-                            recon_std_rescale=0.5).grad
+    via_dispatch = sds_loss(guid, rgb, cond, None, SDSConfig(form="ism", guidance_scale=7.5, recon_std_rescale=0.5),
+                            (0.02, 0.5), t=t).grad
     torch.testing.assert_close(x - via_dispatch, half, rtol=1e-5, atol=1e-5)
 
 
 def test_ism_bad_arguments():
     guid = make_guidance()
     cond = guid.encode_prompt([PROMPT])
-    for kw in (dict(interval=0.0), dict(interval=1.0), dict(inversion_steps=0)):
-        with pytest.raises(ValueError, match="ISM needs"):
-            sds_loss_ism(guid, make_rgb(), cond, None, **kw)
-
-
-@pytest.mark.parametrize("form", ["x0", "eps", "ism"])
-def test_target_clip_bounds_the_target_to_the_reachable_colours(form):
-    """A prompt mean beyond the image range (CFG 7.5 overshoots it further): unclipped, the target leaves [-1, 1];
-    clipped at c = 0.05 it stays in [2c - 1, 1 - 2c] = [-0.9, 0.9], and the pixels already inside keep their
-    gradient exactly."""
-    mu = torch.full((3, 16, 16), 0.95)
-    mu[0] = -0.95
-    mu[:, :, :8] = 0.0  # half the image well inside the range
-    guid = GaussianGuidance({PROMPT: mu}, std=S0, num_views=4)
-    cond = guid.encode_prompt([PROMPT])
-    rgb = make_rgb()
-    x = rgb.detach() * 2 - 1
-    t = torch.tensor([300, 120])
-    run = lambda c: sds_loss(form, guid, rgb, cond, None, t_range=(0.02, 0.5), guidance_scale=7.5, t=t,  # noqa: E731
-                             generator=torch.Generator().manual_seed(0), target_clip=c).grad
-    raw, clipped = x - run(0.0), x - run(0.05)
-    assert float(raw.abs().max()) > 1.0
-    assert float(clipped.abs().max()) <= 0.9 + 1e-6
-    inside = raw.abs() <= 0.9
-    assert inside.any() and torch.equal(clipped[inside], raw[inside])
-    with pytest.raises(ValueError, match="target_clip"):
-        run(0.5)
-
-
-def test_albedo_bound_loss_is_zero_inside_and_pulls_saturated_logits_back():
-    from artdeco_lite.losses import albedo_bound_loss
-
-    logits = torch.tensor([-9.0, -4.0, 0.0, 3.0, 6.0]).view(1, 1, 5, 1, 1).expand(1, 3, 5, 1, 1).clone()
-    logits.requires_grad_(True)
-    mask = torch.ones(1, 1, 5, 1, 1)
-    mask[..., 0, :, :] = 0  # the -9 voxel lies outside the mask: not counted
-    loss = albedo_bound_loss(torch.sigmoid(logits), mask, bound=4.0)
-    torch.testing.assert_close(loss, torch.tensor(4.0 / 4), rtol=1e-3, atol=1e-4)  # only 6 -> (6 - 4)^2 / 4 voxels
-    loss.backward()
-    g = logits.grad[0, 0, :, 0, 0]
-    assert g[4] > 0 and torch.all(g[:4] == 0)  # descent lowers the logit 6, leaves the others
-    assert float(albedo_bound_loss(torch.sigmoid(logits.detach()), mask * 0, 4.0)) == 0.0
-    with pytest.raises(ValueError, match="bound"):
-        albedo_bound_loss(torch.sigmoid(logits), mask, 0.0)
+    for kw in (dict(ism_interval=0.0), dict(ism_interval=1.0), dict(ism_inversion_steps=0)):
+        with pytest.raises(ValueError, match="ism_interval must lie in"):
+            SDSConfig(form="ism", **kw)

@@ -9,7 +9,7 @@ import torch.nn as nn
 from artdeco_lite.baseline import optimize_per_shape
 from artdeco_lite.cameras import canonical_views
 from artdeco_lite.guidance import GaussianGuidance
-from artdeco_lite.losses import mask_loss, sds_loss
+from artdeco_lite.losses import MaskLossConfig, SDSConfig, mask_loss, sds_loss
 from artdeco_lite.networks import Detailizer, DetailizerConfig
 from artdeco_lite.render import render, render_coarse_opacity
 from artdeco_lite.toy.shapes import make_shape, simple_shape
@@ -36,17 +36,12 @@ def prior(size=16, cls=GainGaussian):
     return cls({PROMPT: mu}, std=0.2, num_views=4)
 
 
-# The paper's plain heads, SDS form and schedules (the toy defaults' departures off), for tests about the method itself.
-PAPER_HEADS = dict(pos_grid=0, coord_features=0, density_activation="softplus", density_scale=1.0, density_bias=0.0,
-                   sds_form="x0",
-                   solid_interior=0, shell_bias=0.0, t_fixed=None, lambda_reg_scale=1.0, mask_outside_weight=1.0)
-
-
-def tiny(**kw):
+def tiny(preset="toy", **kw):
+    """A tiny run of the toy preset (the shipped recipe; ``preset=None``: the defaults, the paper's method)."""
     base = dict(prompt=PROMPT, k=K8, width=4, render_size=16, n_samples=24, steps=4, guidance_scale=7.5,
                 checkpoint_every=0, seed=0, bf16=False)
     base.update(kw)
-    return TrainConfig(**base)
+    return TrainConfig.preset(preset, **base) if preset else TrainConfig.from_dict(base)
 
 
 SHAPES = [make_shape("chair", K8, seed=i) for i in range(4)]
@@ -58,7 +53,8 @@ def eval_mask_loss(det, v):
     with torch.no_grad():
         out = det(v)
         r = render(out.density, out.albedo, cams, 16, 16, n_samples=24, occupancy=out.mask)
-        m_hat = render_coarse_opacity(coarse_target(v, out.mask, tiny()), cams, 16, 16, n_samples=24)
+        m_hat = render_coarse_opacity(coarse_target(v, out.mask, MaskLossConfig(target="coarse")), cams, 16, 16,
+                                      n_samples=24)
     return float(mask_loss(r.opacity, m_hat))
 
 
@@ -67,7 +63,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 def test_stage1_run_lowers_mask_loss():
     # official stage-1 mask (one *fine* voxel of dilation): at k = 8 a coarse-voxel shell would be most of the shape
-    cfg = tiny(steps=25, stage1_fraction=1.0, lr=1e-2, guidance_scale=1.0, mask_dilate="fine", **PAPER_HEADS)
+    cfg = tiny(None, steps=25, stage1_fraction=1.0, lr=1e-2, guidance_scale=1.0, mask_target="coarse")  # the paper
     v = torch.from_numpy(simple_shape("chair", K8).astype(np.float32))[None, None]
     torch.manual_seed(cfg.seed)  # the trainer initialises the network from the same seed
     before = eval_mask_loss(Detailizer(DetailizerConfig(width=4, mask_dilate="fine")), v)
@@ -91,8 +87,8 @@ def test_sds_gradient_reaches_cnn_weights_and_not_the_prior():
     cams = canonical_views()
     r = render(out.density, out.albedo, cams, 16, 16, n_samples=24, stratified=True,
                generator=torch.Generator().manual_seed(0), occupancy=out.mask)
-    sds = sds_loss("x0", guid, r.rgb, guid.encode_prompt([PROMPT]), cams.c2w, t_range=(0.2, 0.8),
-                   guidance_scale=7.5, generator=torch.Generator().manual_seed(0))
+    sds = sds_loss(guid, r.rgb, guid.encode_prompt([PROMPT]), cams.c2w, SDSConfig(guidance_scale=7.5), (0.2, 0.8),
+                   torch.Generator().manual_seed(0))
     sds.loss.backward()  # SDS alone, no mask loss
     for name, p in det.named_parameters():
         assert p.grad is not None and p.grad.abs().sum() > 0, name
@@ -103,31 +99,12 @@ def test_two_stages_and_one_stage_ablation():
     _, hist = train_detailizer(tiny(steps=4, stage1_fraction=0.5), prior(), shapes=SHAPES, progress=False)
     assert [h["stage"] for h in hist] == [1, 1, 2, 2]
     assert hist[0]["shape"] == -1 and all(0 <= h["shape"] < len(SHAPES) for h in hist[2:])
-    scale = tiny().lambda_reg_scale
+    scale = tiny().mask_loss.lambda_reg_scale
     assert hist[2]["lambda_reg"] == pytest.approx(1000.0 * scale)  # stage 2 restarts lambda at the official 1000
     _, one = train_detailizer(tiny(steps=4, stage1_fraction=0.5, one_stage=True), prior(), shapes=SHAPES,
                               progress=False)
     assert all(h["shape"] >= 0 for h in one)  # the whole set from step 0 ...
     assert [h["lambda_reg"] for h in one] == [h["lambda_reg"] for h in hist]  # ... with the same schedules
-
-
-def test_plane_lr_schedule_and_the_trainer_applies_it():
-    from artdeco_lite.train import plane_lr
-
-    const = tiny(steps=10, stage1_fraction=0.2)
-    assert [plane_lr(const, s) for s in range(10)] == [const.pos_grid_lr] * 10  # default: constant (the shipped set)
-    cfg = tiny(steps=10, stage1_fraction=0.2, pos_grid_lr_end=0.1)
-    lrs = [plane_lr(cfg, s) for s in range(10)]
-    assert lrs[:3] == [cfg.pos_grid_lr] * 3  # stage 1 (steps 0, 1) and the first stage-2 step
-    assert lrs[-1] == pytest.approx(0.1 * cfg.pos_grid_lr) and all(a > b for a, b in zip(lrs[2:], lrs[3:]))
-    # lr 0 on the last step: the planes stop moving there, the CNNs do not
-    run = tiny(steps=4, stage1_fraction=0.5, pos_grid=32, pos_grid_lr_end=0.0)
-    three, _ = train_detailizer(run, prior(), shapes=SHAPES, progress=False, stop_at=3)
-    four, _ = train_detailizer(run, prior(), shapes=SHAPES, progress=False)
-    a, b = three.state_dict(), four.state_dict()
-    assert torch.equal(a["pos_density"], b["pos_density"]) and torch.equal(a["pos_albedo"], b["pos_albedo"])
-    assert not torch.equal(a["G_d.layers.0.weight"], b["G_d.layers.0.weight"])
-    assert not torch.equal(a["pos_albedo"], torch.zeros_like(a["pos_albedo"]))  # they did move before
 
 
 @pytest.mark.parametrize("bf16", [False, True])
@@ -153,7 +130,7 @@ def test_resume_is_bit_identical(tmp_path, bf16):
     assert torch.equal(Detailizer.load(tmp_path / "b" / "detailizer.pt").state_dict()["G_d.layers.0.weight"],
                        sa["G_d.layers.0.weight"])
     with pytest.raises(ValueError, match="config differs"):
-        train_detailizer(dataclasses.replace(cfg_b, lr=5e-3), prior(), shapes=SHAPES, progress=False, resume=True)
+        train_detailizer(cfg_b.replace(lr=5e-3), prior(), shapes=SHAPES, progress=False, resume=True)
 
 
 def test_per_shape_baseline():
@@ -172,16 +149,20 @@ def test_per_shape_baseline():
 
 
 @pytest.mark.parametrize("bad,match", [
-    (dict(steps=0), "steps"), (dict(lr=-1.0), "lr"), (dict(sds_form="v"), "sds_form"),
+    (dict(steps=0), "steps"), (dict(lr=-1.0), "lr"), (dict(sds_form="v"), "SDSConfig.form"),
     (dict(factor=2), "factor"), (dict(device="tpu"), "device"), (dict(stage1_fraction=1.5), "stage1_fraction"),
     (dict(render_size=4), "render_size"), (dict(weighting="x"), "weighting"), (dict(betas=(0.9, 1.2)), "betas"),
-    (dict(recon_std_rescale=2.0), "recon_std_rescale"), (dict(mask_target="box"), "mask_target"),
+    (dict(recon_std_rescale=2.0), "recon_std_rescale"), (dict(mask_target="box"), "MaskLossConfig.target"),
     (dict(random_background_p=-0.1), "random_background_p"), (dict(k=3), "k"), (dict(categories=()), "categories"),
     (dict(num_threads=0), "num_threads"), (dict(bf16="yes"), "bf16"),
     (dict(ism_interval=0.0), "ism_interval"), (dict(ism_inversion_steps=0), "ism_interval"),
-    (dict(mask_outside_weight=-1.0), "mask_outside_weight"), (dict(shell_bias=-1.0), "shell_bias"),
-    (dict(pos_grid_lr_end=1.5), "pos_grid_lr_end"), (dict(target_clip=0.5), "target_clip"),
-    (dict(albedo_logit_bound=-1.0), "albedo_logit_bound"), (dict(stage1_sds_form="v"), "stage1_sds_form"),
+    (dict(mask_outside_weight=-1.0), "outside_weight"), (dict(shell_bias=-1.0), "shell_bias"),
+    (dict(density_activation="sigmod"), "density_activation"), (dict(pos_grid_mode="full"), "d9900e6"),
+    # retired experiments: only their off value loads
+    (dict(pos_grid_lr_end=0.5), "d9900e6"), (dict(target_clip=0.1), "d9900e6"),
+    (dict(albedo_logit_bound=4.0), "d9900e6"), (dict(stage1_sds_form="x0"), "d9900e6"),
+    (dict(albedo_lr_mult=5.0), "d9900e6"), (dict(nope=1), "unknown TrainConfig field"),
+    (dict(**{"sds.nope": 1}), "unknown TrainConfig field"),
     # wrong kinds (a --set or config-file value): a ValueError naming the field, never a TypeError
     (dict(lr="abc"), "lr must be a finite number"), (dict(k=[16]), "k must be an integer"),
     (dict(betas=5), "betas"), (dict(categories="chair"), "categories"), (dict(prompt=3), "prompt"),
@@ -283,7 +264,7 @@ def test_run_folder_has_config_and_metrics(tmp_path):
     import json
 
     saved = json.loads((tmp_path / "config.json").read_text())
-    assert TrainConfig(**saved) == cfg  # the resolved config reads back as the same TrainConfig
+    assert TrainConfig.from_dict(saved) == cfg and "sds" in saved  # the resolved (nested) config reads back
     rows = read_metrics(tmp_path)
     assert [r["step"] for r in rows] == [0, 1, 2] and rows[-1]["loss"] == hist[-1]["loss"]
     assert {"loss", "sds", "reg", "lambda_reg", "t_min", "t_max", "time_s"} <= rows[0].keys()
@@ -300,22 +281,48 @@ def test_tensorboard_true_without_the_package_is_one_clear_error(tmp_path):
                          progress=False)
 
 
-def test_albedo_logit_bound_enters_the_loss_and_the_log():
-    _, hist = train_detailizer(tiny(steps=2, stage1_fraction=0.5, albedo_logit_bound=0.5), prior(), shapes=SHAPES,
-                               progress=False)
-    assert all(h["albedo_bound"] > 0 for h in hist)  # an untrained albedo has logits beyond +-0.5
-    _, off = train_detailizer(tiny(steps=2, stage1_fraction=0.5), prior(), shapes=SHAPES, progress=False)
-    assert "albedo_bound" not in off[0]
+def test_old_flat_configs_load_and_retired_keys_at_their_off_value_are_dropped():
+    flat = dict(prompt=PROMPT, k=K8, width=4, guidance_scale=7.5, sds_form="ism", t_fixed=[0.02, 0.5], lr=2e-3,
+                mask_outside_weight=4.0, mask_target="coarse", lambda_reg_scale=30.0, pos_grid_mode="triplane",
+                pos_grid_lr_end=1.0, target_clip=0.0, albedo_logit_bound=0.0, albedo_bound_weight=100.0,
+                stage1_sds_form=None, albedo_lr_mult=1.0)
+    cfg = TrainConfig.from_dict(flat)
+    assert cfg.sds == SDSConfig(form="ism", guidance_scale=7.5, t_range=(0.02, 0.5))
+    assert cfg.mask_loss == MaskLossConfig(lambda_reg_scale=30.0, outside_weight=4.0, target="coarse")
+    assert cfg.optim.lr == 2e-3 and cfg.detailizer.width == 4
+    same = [TrainConfig.from_dict({"sds": {"guidance_scale": 7.5}}), TrainConfig.from_dict({"sds.guidance_scale": 7.5}),
+            TrainConfig.from_dict({"guidance_scale": 7.5}), TrainConfig().replace(guidance_scale=7.5)]
+    assert all(c == same[0] for c in same) and same[0].sds.guidance_scale == 7.5
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    assert TrainConfig.accepts("sds.form") and TrainConfig.accepts("mask_outside_weight")
+    assert not TrainConfig.accepts("nope") and not TrainConfig.accepts("sds.nope")
+    with pytest.raises(ValueError, match="SDSConfig.guidance_scale must be a finite number"):
+        TrainConfig.from_dict({"guidance_scale": "abc"})
 
 
-def test_stage1_sds_form_applies_to_stage_1_only(monkeypatch):
-    import artdeco_lite.train as train_mod
+def test_defaults_are_the_paper_method():
+    """Every method field of ``TrainConfig()`` equals the official recipe's (configs/paper.json), scale aside."""
+    from artdeco_lite.train_config import SCALE_FIELDS, SYSTEM_FIELDS, dotted
 
-    forms = []
-    real = train_mod.sds_loss
-    monkeypatch.setattr(train_mod, "sds_loss", lambda form, *a, **kw: forms.append(form) or real(form, *a, **kw))
-    train_detailizer(tiny(steps=4, stage1_fraction=0.5, stage1_sds_form="x0"), prior(), shapes=SHAPES, progress=False)
-    assert forms == ["x0", "x0", "ism", "ism"]  # stage 1 (steps 0, 1), then the default ISM
-    forms.clear()
-    train_detailizer(tiny(steps=4, stage1_fraction=0.5), prior(), shapes=SHAPES, progress=False)
-    assert forms == ["ism"] * 4  # None: sds_form throughout
+    ours, paper = dotted(TrainConfig().to_dict()), dotted(TrainConfig.preset("paper").to_dict())
+    diff = {k: (ours[k], paper[k]) for k in ours if k not in SCALE_FIELDS + SYSTEM_FIELDS and ours[k] != paper[k]}
+    assert not diff, diff
+    assert [k for k in SCALE_FIELDS if ours[k] == paper[k]] == ["render_size"]  # the rest is CPU-sized
+
+
+def test_train_step_is_one_step_of_the_trainer():
+    """train_step = what train_detailizer does per step (same weights and log after one step)."""
+    from artdeco_lite.schedules import CurriculumSchedules
+    from artdeco_lite.train import make_optimizer, train_step, training_shapes
+
+    cfg = tiny(steps=2, stage1_fraction=0.5)
+    ref = train_detailizer(cfg, prior(), shapes=SHAPES, progress=False, stop_at=1)
+    g = prior()
+    sched = CurriculumSchedules(cfg.steps, cfg.stage1_steps)
+    data = training_shapes(cfg, sched, SHAPES, simple_shape("chair", K8))
+    torch.manual_seed(cfg.seed)
+    model = Detailizer(cfg.detailizer).to(memory_format=torch.channels_last_3d)
+    opt, gen = make_optimizer(model, cfg), torch.Generator().manual_seed(cfg.seed)
+    out = train_step(model, opt, data, g, g.encode_prompt([cfg.prompt]), cfg, sched, 0, gen)
+    assert out.info["loss"] == ref.history[0]["loss"] and out.info["shape"] == -1
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), ref.detailizer.state_dict().values()))
