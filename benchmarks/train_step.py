@@ -1,4 +1,4 @@
-"""One SDS training step at the toy config: naive path vs the trainer's fast path, in the same run.
+"""One SDS training step at the toy preset: naive path vs the trainer's fast path, in the same run.
 
     .venv/bin/python benchmarks/train_step.py                 # 1 thread, 5 timed steps per path (~1 min)
     .venv/bin/python benchmarks/train_step.py --threads 2     # two torch threads (wall time is the headline)
@@ -6,7 +6,7 @@
 
 The step is the trainer's (:mod:`artdeco_lite.train`): coarse chair (k=16) -> Detailizer (w=8, both CNNs) ->
 K=64 density/albedo -> ``render_losses`` (4 MVDream-style views at 64x64, 64 samples per ray, coarse-mask
-render, the recipe's SDS (``TrainConfig().sds_form``: ISM = 3 unconditional prior passes on 4 images for the DDIM
+render, the recipe's SDS (``TrainConfig.preset("toy").sds.form``: ISM = 3 unconditional prior passes on 4 images for the DDIM
 inversion + one CFG pass on 2 x 4 images) + mask loss, Eq. (3)) -> backward -> AdamW step.
 The prior is the shipped toy prior when ``data/toy_prior/toy_prior.pt`` exists, else an untrained
 ``ToyMVDiffusion`` of the same architecture (same cost; the table says which).
@@ -109,10 +109,11 @@ class Run:
         self.bf16 = path == "fast" and use_bf16_for(cfg, torch.device("cpu"))
         self.layout = cnn_layout(torch.device("cpu")) if path == "fast" else torch.contiguous_format
         torch.manual_seed(seed)
-        self.model = Detailizer(DetailizerConfig(width=cfg.width, factor=cfg.factor,
-                                                 mask_dilate=cfg.mask_dilate)).to(memory_format=self.layout).train()
-        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps,
-                                     weight_decay=cfg.weight_decay)
+        d, o = cfg.detailizer, cfg.optim  # the plain heads at the preset's width and mask
+        self.model = Detailizer(DetailizerConfig(width=d.width, factor=d.factor,
+                                                 mask_dilate=d.mask_dilate)).to(memory_format=self.layout).train()
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=o.lr, betas=tuple(o.betas), eps=o.eps,
+                                     weight_decay=o.weight_decay)
         self.gen = torch.Generator().manual_seed(seed)
         v = torch.from_numpy(simple_shape(cfg.category, cfg.k).astype(np.float32))[None, None]
         self.v = v.contiguous(memory_format=self.layout)
@@ -136,7 +137,8 @@ class Run:
         with instrumented(self.path, self.guidance, clock, spent):
             density, albedo = fields.density.float(), fields.albedo.float()
             loss, info, *_ = render_losses(density, albedo, fields.mask,
-                                           coarse_target(self.v, fields.mask, self.cfg), self.guidance, self.cond,
+                                           coarse_target(self.v, fields.mask, self.cfg.mask_loss), self.guidance,
+                                           self.cond,
                                            self.cfg, self.sched, step, self.gen)
         t2 = clock()
         self.opt.zero_grad(set_to_none=True)
@@ -170,7 +172,7 @@ def memory_worker(path: str, steps: int, threads: int) -> dict:
     do not hide the steps' own peak."""
     torch.set_num_threads(threads)
     guidance, _ = load_prior()
-    run = Run(path, TrainConfig(), guidance)
+    run = Run(path, TrainConfig.preset("toy"), guidance)
     base_mb = _rss_mb("VmRSS")
     try:
         with open("/proc/self/clear_refs", "w") as f:
@@ -200,7 +202,7 @@ def print_cnn_roofline(run, cfg: TrainConfig, med: dict) -> None:
     peak = fastpath.measured_peak()
     nets = (run.model.G_d, run.model.G_a)
     fwd = sum(sum(layer_macs(net, (cfg.k,) * 3)) for net in nets)  # the nine convs of each
-    fwd += sum((cfg.factor * cfg.k) ** 3 * n.mix.in_channels * n.mix.out_channels for n in nets if n.mix is not None)
+    fwd += sum((cfg.detailizer.factor * cfg.k) ** 3 * n.mix.in_channels * n.mix.out_channels for n in nets if n.mix is not None)
     fwd /= 1e9  # + the coordinate mix (a 1^3 conv at K^3)
     t_cnn = med["fast"]["cnn_fwd"] + med["fast"]["cnn_bwd"]
     at_peak = 3 * fwd / peak["peak"]
@@ -230,7 +232,7 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()
     torch.set_num_threads(args.threads)
     guidance, prior_desc = load_prior()
-    cfg = TrainConfig()
+    cfg = TrainConfig.preset("toy")
     runs = {p: Run(p, cfg, guidance) for p in PATHS}
     for s in range(args.warmup):
         for p in PATHS:
@@ -243,9 +245,9 @@ def main(argv=None) -> int:
     mem = None if args.no_memory else measure_memory(args.threads)
 
     print(fastpath.describe())
-    print(f"config: k={cfg.k} -> K={cfg.k * cfg.factor}, width {cfg.width}, {guidance.num_views} views at "
-          f"{cfg.render_size}x{cfg.render_size}, {cfg.n_samples} samples/ray, CFG {cfg.guidance_scale}, "
-          f"SDS form {cfg.sds_form!r}, AdamW; input simple_shape({cfg.category!r}, {cfg.k})")
+    print(f"config (toy preset): k={cfg.k} -> K={cfg.k * cfg.detailizer.factor}, width {cfg.detailizer.width}, "
+          f"{guidance.num_views} views at {cfg.render_size}x{cfg.render_size}, {cfg.n_samples} samples/ray, CFG "
+          f"{cfg.sds.guidance_scale}, SDS form {cfg.sds.form!r}, AdamW; input simple_shape({cfg.category!r}, {cfg.k})")
     print(f"prior: {prior_desc}; {sum(p.numel() for p in guidance.parameters()):,} params, "
           f"{guidance.image_size}x{guidance.image_size} pixel space")
     print(f"threads: {torch.get_num_threads()}; medians of {args.steps} interleaved steps after {args.warmup} "

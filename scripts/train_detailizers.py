@@ -42,9 +42,8 @@ SHIPPED = {
 OPTIONAL: dict[str, str] = {}  # trained only with --all or --only NAME
 ALL = {**SHIPPED, **OPTIONAL}
 # The shipped recipe is the `toy` preset (artdeco_lite/configs/toy.json, `train --config toy`): the TrainConfig
-# defaults, with the fields a shipped run must not inherit from a changed default pinned (k, width, steps, device,
-# threads); every departure from the official values is named in artdeco_lite/train_config.py. Each checkpoint's
-# metadata records its full config.
+# defaults (the paper's method at a CPU scale) plus every departure the toy prior needs, each with its reason, and
+# the shipped runs' scale pinned. Each checkpoint's metadata records its full config.
 PRESET = "toy"
 TRAIN_SET = load_config(PRESET)
 EVAL_SHAPES = 10  # test shapes per detailizer (the paper evaluates 10 per category), split over its categories
@@ -223,7 +222,8 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="+", choices=sorted(ALL), help="train only these (default: the shipped set)")
     ap.add_argument("--all", action="store_true", help=f"also train the optional ones ({', '.join(OPTIONAL)})")
     ap.add_argument("--jobs", type=int, default=1, help="runs at a time (one torch thread each)")
-    ap.add_argument("--steps", type=int, default=None, help="SDS steps of both stages (default: TrainConfig's)")
+    ap.add_argument("--steps", type=int, default=None, help=f"SDS steps of both stages (default: the {PRESET!r} "
+                    "preset's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out-dir", default=str(CHECKPOINT_DIR), help="where <name>.pt and <name>.json go")
     ap.add_argument("--run-root", default="outputs/train_detailizers", help="logs, previews, resumable state")

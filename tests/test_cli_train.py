@@ -3,7 +3,6 @@
 In-process ``main(argv)`` with a Gaussian prior in place of the toy prior (fast, deterministic) and a tiny config
 on the shipped k = 16 training shapes.
 """
-import dataclasses
 import json
 import signal
 
@@ -144,10 +143,12 @@ def test_config_file_and_presets(work, capsys):
     rc, _, err = train(capsys, work, "--config", "toy", steps=1)
     assert rc == 0, err
     saved = json.loads((work / "run" / "config.json").read_text())
-    from artdeco_lite.train_config import TrainConfig, load_config as _load
-    toy = {**dataclasses.asdict(TrainConfig()), **_load("toy")}  # the preset over the defaults
-    assert saved["lr"] == toy["lr"] and saved["guidance_scale"] == toy["guidance_scale"] == 7.5
-    assert saved["pos_grid"] == toy["pos_grid"] and saved["width"] == 2 and saved["steps"] == 1
+    from artdeco_lite.train_config import TrainConfig
+
+    toy = TrainConfig.preset("toy")  # the preset over the defaults
+    assert saved["optim"]["lr"] == toy.optim.lr and saved["sds"]["guidance_scale"] == toy.sds.guidance_scale == 7.5
+    assert saved["detailizer"]["pos_grid"] == toy.detailizer.pos_grid and saved["detailizer"]["width"] == 2
+    assert saved["steps"] == 1
     rc, _, err = run(capsys, "train", "--config", work / "run" / "config.json", "--out", work / "again.pt",
                      "--run-dir", work / "again")
     assert rc == 0, err  # prompt, steps and the rest from the file
@@ -155,7 +156,7 @@ def test_config_file_and_presets(work, capsys):
     assert {k: v for k, v in again.items() if k != "out_dir"} == {k: v for k, v in saved.items() if k != "out_dir"}
     from artdeco_lite.train_config import load_config
 
-    TrainConfig(**{**load_config("paper"), "device": "cpu"})  # the paper preset is a valid config
+    TrainConfig.from_dict({**load_config("paper"), "device": "cpu"})  # the paper preset is a valid config
 
 
 # ------------------------------------------------------------------ 4./5. one clear line for every bad value

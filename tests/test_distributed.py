@@ -27,8 +27,9 @@ SHAPES = [make_shape("chair", 8, seed=i) for i in range(4)]
 
 
 def _cfg(out_dir) -> TrainConfig:
-    return TrainConfig(prompt=PROMPT, k=8, width=4, render_size=16, n_samples=16, steps=4, stage1_fraction=0.5,
-                       guidance_scale=7.5, checkpoint_every=2, seed=0, bf16=False, num_threads=1, out_dir=str(out_dir))
+    return TrainConfig.preset("toy", prompt=PROMPT, k=8, width=4, render_size=16, n_samples=16, steps=4,
+                              stage1_fraction=0.5, guidance_scale=7.5, checkpoint_every=2, seed=0, bf16=False,
+                              num_threads=1, out_dir=str(out_dir))
 
 
 def _prior() -> GaussianGuidance:

@@ -52,8 +52,9 @@ def test_crop_box_on_a_cuda_mask():
 def test_training_runs_on_cuda_and_resumes(tmp_path, device):
     mu = torch.stack([torch.full((16, 16), 0.6), torch.full((16, 16), -0.4), torch.full((16, 16), -0.6)])
     prior = GaussianGuidance({"a red chair": mu}, std=0.2)
-    cfg = TrainConfig(prompt="a red chair", k=8, width=4, render_size=16, n_samples=24, steps=4, stage1_fraction=1.0,
-                      guidance_scale=7.5, checkpoint_every=2, device=device, out_dir=str(tmp_path), bf16=False)
+    cfg = TrainConfig.preset("toy", prompt="a red chair", k=8, width=4, render_size=16, n_samples=24, steps=4,
+                             stage1_fraction=1.0, guidance_scale=7.5, checkpoint_every=2, device=device,
+                             out_dir=str(tmp_path), bf16=False)
     assert cfg.torch_device.type == "cuda"
     shape = make_shape("chair", 8)
     det, hist = train_detailizer(cfg, prior, stage1_shape=shape, progress=False, stop_at=2)

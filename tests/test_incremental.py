@@ -5,7 +5,7 @@ import torch
 
 from artdeco_lite.fast.incremental import IncrementalDetailizer
 from artdeco_lite.networks import Detailizer
-from artdeco_lite.train import TrainConfig, detailizer_config
+from artdeco_lite.train import TrainConfig
 from artdeco_lite.ui.widgets import add_box, office_chair, remove_box
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
@@ -15,7 +15,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 def recipe():
     """The recipe's heads (planes, coordinate features, shell bias, solid interior) with non-trivial weights."""
     torch.manual_seed(0)
-    m = Detailizer(detailizer_config(TrainConfig(width=4))).eval()
+    m = Detailizer(TrainConfig.preset("toy", width=4).detailizer).eval()
     with torch.no_grad():
         for name, p in m.named_parameters():
             p.mul_(3.0) if "pos_" not in name else p.normal_(0.0, 1.0)  # planes at zero init would test nothing

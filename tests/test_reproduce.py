@@ -14,7 +14,7 @@ from artdeco_lite.apps.reproduce import (FORMAT, RUNS, ReproduceConfig, evaluati
 from artdeco_lite.guidance import GaussianGuidance
 from artdeco_lite.toy.datasets import load_coarse_dataset
 from artdeco_lite.train import TrainConfig
-from artdeco_lite.train_config import load_config
+from artdeco_lite.train_config import dotted, load_config
 
 PROMPT = "a wooden chair"
 
@@ -76,18 +76,18 @@ def test_every_row_records_the_preset_resolved(result):
     _, payload = result
     preset = load_config("toy")
     assert payload["preset"]["values"] == preset
-    sized = {"steps", "width", "render_size", "n_samples"}  # the tiny run's sizes (quick) replace the preset's
+    sized = {"steps", "detailizer.width", "render_size", "n_samples"}  # the tiny run's sizes (quick) replace these
     for name, e in payload["runs"].items():
         if name == "toy_world_gt":
             continue
-        changed = set(RUNS[name][1]) | set(RUNS[name][2])
-        for key, value in preset.items():
+        changed = set(dotted(RUNS[name][1])) | set(RUNS[name][2])
+        got = dotted(e["config"])
+        for key, value in dotted(preset).items():
             if key not in changed | sized:
-                got = e["config"][key]
-                assert (list(got) if isinstance(got, (list, tuple)) else got) == value, (name, key)
-        TrainConfig(**e["config"])  # a complete, valid config
-    assert payload["runs"]["lambda_1e3"]["config"]["lambda_reg_scale"] == pytest.approx(
-        payload["runs"]["ours"]["config"]["lambda_reg_scale"] * 0.1)  # the preset's value (or the default) x 0.1
+                assert (list(got[key]) if isinstance(got[key], (list, tuple)) else got[key]) == value, (name, key)
+        TrainConfig.from_dict(e["config"])  # a complete, valid config
+    lam = lambda n: payload["runs"][n]["config"]["mask_loss"]["lambda_reg_scale"]  # noqa: E731
+    assert lam("lambda_1e3") == pytest.approx(lam("ours") * 0.1)  # the preset's value (or the default) x 0.1
 
 
 def test_files_written(result):
@@ -148,13 +148,15 @@ def test_changing_the_preset_file_changes_every_rows_config(tmp_path, monkeypatc
     monkeypatch.setattr(train_config, "PRESETS_DIR", presets)
     cfg = ReproduceConfig()  # the full run's config: no size overrides
     for name in RUNS:
-        c = row_config(cfg, name, 1)
-        assert c["lr"] == 0.002 and c["mask_dilate"] == "coarse" and c["guidance_scale"] == 12.0 and c["seed"] == 1
-        assert c["steps"] == data["steps"] and c["width"] == data["width"]
-    assert row_config(cfg, "ours", 0)["lambda_reg_scale"] == 5.0
-    assert row_config(cfg, "lambda_1e2", 0)["lambda_reg_scale"] == pytest.approx(0.05)
+        c = dotted(row_config(cfg, name, 1))
+        assert c["optim.lr"] == 0.002 and c["detailizer.mask_dilate"] == "coarse" and c["seed"] == 1
+        assert c["sds.guidance_scale"] == 12.0
+        assert c["steps"] == data["steps"] and c["detailizer.width"] == data["detailizer"]["width"]
+    assert row_config(cfg, "ours", 0)["mask_loss"]["lambda_reg_scale"] == 5.0
+    assert row_config(cfg, "lambda_1e2", 0)["mask_loss"]["lambda_reg_scale"] == pytest.approx(0.05)
     assert row_config(cfg, "single_view", 0)["n_groups"] == 8  # 4x the preset's groups of 4 -> 1 view
-    assert row_config(ReproduceConfig(preset=str(presets / "toy.json")), "ours", 0)["lr"] == 0.002  # a file works
+    ours = row_config(ReproduceConfig(preset=str(presets / "toy.json")), "ours", 0)
+    assert ours["optim"]["lr"] == 0.002  # a file works
 
 
 # ------------------------------------------------------------------ claims on hand-made payloads

@@ -1,7 +1,6 @@
 """scripts/train_detailizers.py: the shipped set is consistent, the table reads its records, shipped files are sane."""
 import importlib.util
 import json
-from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -72,24 +71,18 @@ def test_cli_train_set_overrides_are_parsed_and_checked(tmp_path, capsys):
     assert td.set_args(type("A", (), {"set": ["lr=0.002"]})())[-2:] == ["--set", "lr=0.002"]
 
 
-RUN_FIELDS = {"prompt", "category", "categories", "seed", "out_dir"}  # set per detailizer by the script
-
-
 @pytest.mark.parametrize("name", api.list_detailizers())
-def test_shipped_checkpoints_were_trained_with_the_defaults(name):
-    """Issue 11: `TrainConfig()` (+ the toy preset's pinned fields) is the recipe of every shipped detailizer."""
-    from artdeco_lite.train_config import ADDED_WHEN_OFF, NOT_READ, TrainConfig, load_config
+def test_shipped_checkpoints_were_trained_with_the_toy_preset(name):
+    """Every shipped detailizer's recorded config (the older flat form), read through the key map, is the `toy`
+    preset with the run's own prompt, categories and seed; its network is the preset's detailizer section."""
+    import torch
 
-    expected = {**asdict(TrainConfig()), **{k: v for k, v in load_config("toy").items() if not k.startswith("_")}}
+    from artdeco_lite.networks import DetailizerConfig
+    from artdeco_lite.train_config import TrainConfig
+
     got = dict(api.detailizer_info(name)["config"])
-    for k, off in ADDED_WHEN_OFF.items():  # added after the run: absent = off, which must be today's default
-        if k not in got and (off == NOT_READ or expected[k] == off):
-            got[k] = expected[k]
-    missing = object()  # a field added after the run: not trained with today's default (its recipe had no such knob)
-    diff = {k: (got.get(k, "<not recorded>"), v) for k, v in expected.items()
-            if k not in RUN_FIELDS and _norm(got.get(k, missing)) != _norm(v)}
-    assert not diff, f"{name} was trained with non-default fields (got, default): {diff}"
-
-
-def _norm(v):
-    return list(v) if isinstance(v, (tuple, list)) else v
+    run = {k: got[k] for k in ("prompt", "category", "categories", "seed", "out_dir")}
+    toy = TrainConfig.preset("toy", **run)
+    assert TrainConfig.from_dict(got) == toy, name
+    saved = torch.load(api.CHECKPOINT_DIR / f"{name}.pt", weights_only=True)["config"]
+    assert DetailizerConfig.from_dict(saved) == toy.detailizer

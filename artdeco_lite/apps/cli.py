@@ -98,10 +98,11 @@ def _config_overrides(pairs, config_cls) -> dict:
     import dataclasses
 
     names = {f.name for f in dataclasses.fields(config_cls)}
+    known = getattr(config_cls, "accepts", names.__contains__)  # TrainConfig: dotted and older flat names too
     out = {}
     for pair in pairs or ():
         key, sep, text = pair.partition("=")
-        if not sep or key not in names:
+        if not sep or not known(key):
             raise UsageError(f"--set wants FIELD=VALUE with a {config_cls.__name__} field; got {pair!r}")
         try:
             out[key] = json.loads(text)
@@ -213,10 +214,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "sets it or --resume)")
     s.add_argument("--config", default=None, metavar="FILE|PRESET",
                    help=f"TrainConfig fields from a JSON file (e.g. a run folder's config.json) or a preset: "
-                        f"{', '.join(preset_names())} (toy = how the shipped detailizers were trained). Flags and "
-                        "--set override it")
+                        f"{', '.join(preset_names())} (default toy = how the shipped detailizers were trained; "
+                        "paper = the official scale). Flags and --set override it")
     s.add_argument("--category", default=None, help="coarse training shapes (default: the prompt's category)")
-    s.add_argument("--steps", type=int, default=None, help="SDS steps (default: the config's or the trainer's)")
+    s.add_argument("--steps", type=int, default=None, help="SDS steps (default: the config's)")
     s.add_argument("--out", default=None, help="checkpoint path (default outputs/checkpoints/<prompt>.pt)")
     s.add_argument("--seed", type=int, default=None, help="seed (default 0; same seed, same result)")
     s.add_argument("--run-dir", default=None, help="run folder: checkpoint.pt (resumable), config.json, metrics.jsonl, "
@@ -226,7 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--overwrite", action="store_true", help="reuse a run folder that holds an earlier checkpoint")
     s.add_argument("--prior", default=None, help="toy prior file (default: the shipped data/toy_prior/toy_prior.pt)")
     s.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                   help="override a TrainConfig field, e.g. --set guidance_scale=7.5 (repeatable; JSON values)")
+                   help="override a TrainConfig field, e.g. --set guidance_scale=7.5 or --set sds.guidance_scale=7.5 "
+                        "(repeatable; JSON values)")
     s.set_defaults(func=cmd_train)
 
     s = sub.add_parser("evaluate", help="Strict/Loose-IoU, style score and speed on the test split")

@@ -98,10 +98,10 @@ def live_training(cfg: DemoConfig) -> None:
         return
     steps = cfg.live_steps_quick if cfg.quick else cfg.live_steps
     run_dir = cfg.out / "live_training"
-    tcfg = TrainConfig(prompt=cfg.live_prompt, category="chair", k=cfg.k, steps=steps, seed=cfg.seed,
-                       out_dir=str(run_dir), checkpoint_every=0)
+    tcfg = TrainConfig.preset("toy", prompt=cfg.live_prompt, category="chair", k=cfg.k, steps=steps,
+                              seed=cfg.seed, out_dir=str(run_dir), checkpoint_every=0)  # the shipped recipe
     shapes = [v for _, v in test_shapes("chair", 8, cfg.k, split="train")]  # stage-2 training set
-    print(f"\nlive SDS run: {steps} steps, prompt {tcfg.prompt!r}, category chair (a real run: "
+    print(f"\nlive SDS run (toy preset): {steps} steps, prompt {tcfg.prompt!r}, category chair (a real run: "
           f"python -m artdeco_lite train --prompt ... --steps 300, ~9 min)", flush=True)
     t0 = time.perf_counter()
     det = train_detailizer(tcfg, prior, shapes=shapes).detailizer

@@ -47,9 +47,9 @@ PRIOR_DIR, RESULTS_DIR = data_path("toy_prior"), data_path("results")  # artdeco
 FORMAT = 2  # reproduce.json layout: 2 = preset rows, seeds, detail figures, claims (1: the one-seed table)
 RUNS = {  # name -> (what it tests, TrainConfig overrides, factors of the preset's values); all else is the preset
     "ours": ("the shipped recipe (toy preset) as is", {}, {}),
-    "lambda_1e3": ("lambda_reg schedule x 0.1 (Table 2: 10^3 vs 10^4)", {}, {"lambda_reg_scale": 0.1}),
-    "lambda_1e2": ("lambda_reg schedule x 0.01 (Table 2: 10^2)", {}, {"lambda_reg_scale": 0.01}),
-    "lambda_0": ("no mask loss (Table 2: lambda_reg = 0)", {}, {"lambda_reg_scale": 0.0}),
+    "lambda_1e3": ("lambda_reg schedule x 0.1 (Table 2: 10^3 vs 10^4)", {}, {"mask_loss.lambda_reg_scale": 0.1}),
+    "lambda_1e2": ("lambda_reg schedule x 0.01 (Table 2: 10^2)", {}, {"mask_loss.lambda_reg_scale": 0.01}),
+    "lambda_0": ("no mask loss (Table 2: lambda_reg = 0)", {}, {"mask_loss.lambda_reg_scale": 0.0}),
     "one_stage": ("one stage: all training shapes from step 0", {"one_stage": True}, {}),
     "single_view": ("single-view prior (1 view x 4x the groups per step)", {}, {"n_groups": 4}),
     "baseline": ("masked per-shape optimisation, no network (Fig. 8)", {}, {}),
@@ -113,18 +113,18 @@ class ReproduceConfig:
 def row_config(cfg: ReproduceConfig, name: str, seed: int) -> dict:
     """The resolved TrainConfig (as a dict) of row ``name`` at ``seed``: preset < the run's sizes < overrides <
     the row's own change (:data:`RUNS`) < seed. Raises what load_config / TrainConfig raise."""
-    from ..train_config import TrainConfig, load_config
+    from ..train_config import TrainConfig, dotted, load_config
 
-    kw = {k: v for k, v in load_config(cfg.preset).items() if k != "out_dir"}
+    kw = {k: v for k, v in dotted(load_config(cfg.preset)).items() if k != "out_dir"}
     kw.update(prompt=cfg.prompt, category=cfg.category, categories=None, checkpoint_every=0, preview_every=0)
     kw.update({k: getattr(cfg, k) for k in ("steps", "width", "render_size", "n_samples") if getattr(cfg, k)})
-    kw.update(cfg.overrides)
+    kw.update(dotted(cfg.overrides))
     _, changes, factors = RUNS[name]
-    kw.update(changes)
-    resolved = dataclasses.asdict(TrainConfig(**kw))  # the preset's values with TrainConfig's defaults filled in
+    kw.update(dotted(changes))
+    resolved = dotted(TrainConfig.from_dict(kw).to_dict())  # the preset's values with TrainConfig's defaults filled in
     for key, f in factors.items():
         resolved[key] = type(resolved[key])(resolved[key] * f)
-    return dataclasses.asdict(TrainConfig(**{**resolved, "seed": int(seed)}))
+    return TrainConfig.from_dict({**resolved, "seed": int(seed)}).to_dict()
 
 
 # --------------------------------------------------------------------------- shapes

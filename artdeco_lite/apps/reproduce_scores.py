@@ -47,7 +47,7 @@ def run_job(job: dict) -> dict:
     from ..train import TrainConfig
 
     torch.set_num_threads(1)
-    g, cfg = job["guidance"], TrainConfig(**job["config"])
+    g, cfg = job["guidance"], TrainConfig.from_dict(job["config"])
     guidance = load_toy_prior(g) if isinstance(g, str) else g
     score = lambda d, a, v: _score(d, a, v, cfg.prompt, job["eval_size"], job["eval_samples"])  # noqa: E731
     t0 = time.perf_counter()

@@ -1,5 +1,9 @@
 """``python -m artdeco_lite train``: a new run (``--config`` < flags < ``--set``) or ``--resume RUN_DIR``.
 
+Without ``--config`` a new run uses the ``toy`` preset (``artdeco_lite/configs/toy.json``, how the shipped
+detailizers were trained with the toy prior) and says so; ``TrainConfig()``'s defaults are the paper's method, which
+the toy prior does not carry.
+
 Nothing lost, nothing overwritten (issue 13): ``--out`` and the run folder are checked before training; every run
 has a folder (``--run-dir``, default ``outputs/runs/<prompt>``) with the resumable ``checkpoint.pt``,
 ``config.json``, ``metrics.jsonl`` and ``cli.json`` (its ``--out`` / ``--prior``, for ``--resume``); a folder that
@@ -50,7 +54,11 @@ def _new_run(args, TrainConfig):
     from ..toy.text import prompt_categories  # the toy vocabulary: ValueError on an unknown word
     from ..train_config import load_config
 
-    kwargs = load_config(args.config) if args.config else {}
+    preset = args.config or "toy"  # the toy prior needs the toy recipe: the default
+    if os.environ.get("RANK", "0") == "0":  # the first log line says which recipe runs
+        print(f"train: config {preset!r}" + (" (the default: the toy preset, artdeco_lite/configs/toy.json, the "
+                                             "shipped detailizers' recipe)" if not args.config else ""), flush=True)
+    kwargs = load_config(preset)
     kwargs.pop("out_dir", None)  # a run folder's config.json names its old folder: the folder is --run-dir's
     prompt = args.prompt if args.prompt is not None else kwargs.get("prompt")
     if prompt is None:
@@ -67,7 +75,7 @@ def _new_run(args, TrainConfig):
     kwargs.update(_config_overrides(args.set, TrainConfig))
     run_dir = Path(args.run_dir) if args.run_dir else output_dir() / "runs" / _slug(prompt)
     kwargs["out_dir"] = str(run_dir)
-    cfg = TrainConfig(**kwargs)  # ValueError on a bad category / step count / override value
+    cfg = TrainConfig.from_dict(kwargs)  # ValueError on a bad category / step count / override value
     out = Path(args.out) if args.out else _default_out(prompt)
     if out.suffix != ".pt":
         raise UsageError(f"--out must end in .pt; got {out}")
@@ -92,7 +100,7 @@ def _resumed_run(args, TrainConfig):
         extra = json.loads((run_dir / RUN_FILE).read_text()) if (run_dir / RUN_FILE).is_file() else {}
     except (OSError, ValueError) as e:
         raise ValueError(f"cannot resume {run_dir}: its {CONFIG_FILE} / {RUN_FILE} is unreadable ({e})") from None
-    cfg = TrainConfig(**{**saved, "out_dir": str(run_dir)})
+    cfg = TrainConfig.from_dict({**saved, "out_dir": str(run_dir)})  # older (flat) config.json files too
     out = Path(args.out or extra.get("out") or _default_out(cfg.prompt))
     return run_dir, cfg, out, args.prior or extra.get("prior")
 
@@ -115,8 +123,6 @@ def _claim_run_dir(run_dir: Path, overwrite: bool, clear: bool = True) -> None:
 
 
 def _train_and_save(cfg, guidance, out: Path, run_dir: Path, resume: bool, main_rank: bool = True) -> int:
-    import dataclasses
-
     from ..distributed import shutdown
     from ..runlog import TrainingInterrupted
     from ..toy.training import train_detailizer
@@ -134,7 +140,7 @@ def _train_and_save(cfg, guidance, out: Path, run_dir: Path, resume: bool, main_
     wall = time.perf_counter() - t0
     if not main_rank:
         return 0
-    meta = dict(wall_time_s=round(wall, 1), config=dataclasses.asdict(cfg))  # + the trainer's metadata
+    meta = dict(wall_time_s=round(wall, 1), config=cfg.to_dict())  # + the trainer's metadata
     try:
         det.save(out, **meta)
     except OSError as e:  # checked before training, yet it failed now: keep the weights somewhere safe

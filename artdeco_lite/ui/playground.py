@@ -23,7 +23,7 @@ from typing import Callable, NamedTuple, Sequence
 import torch
 
 from ..guidance import GaussianGuidance, Guidance
-from ..losses import sds_loss
+from ..losses import SDSConfig, sds_loss
 from ..schedules import CurriculumSchedules
 
 __all__ = ["PlaygroundResult", "t_schedule_fn", "optimize_images", "mc_sds_grad", "gaussian_demo_guidance",
@@ -149,6 +149,8 @@ def optimize_images(guidance: Guidance, prompt: str, *, n_views: int | None = No
     opt = torch.optim.Adam([logits], lr=lr)
     cond = guidance.encode_prompt([prompt])
     t_range = t_schedule_fn(t_schedule, steps)
+    sds_cfg = SDSConfig(form=form, guidance_scale=guidance_scale, weighting=weighting,
+                        recon_std_rescale=recon_std_rescale)
     when = _snapshot_steps(steps, snapshots)
     images, history, x0_hat = [], [], None
     for step in range(steps + 1):
@@ -160,8 +162,7 @@ def optimize_images(guidance: Guidance, prompt: str, *, n_views: int | None = No
         if step == steps:
             break
         t_min, t_max = t_range(step)
-        out = sds_loss(form, guidance, rgb, cond, c2w, t_range=(t_min, t_max), guidance_scale=guidance_scale,
-                       generator=gen, weighting=weighting, recon_std_rescale=recon_std_rescale)
+        out = sds_loss(guidance, rgb, cond, c2w, sds_cfg, (t_min, t_max), gen)
         info = {"step": step, "loss": float(out.loss.detach()), "grad_norm": out.grad_norm, "t_min": t_min,
                 "t_max": t_max, "t": out.t.tolist()}
         if reference is not None:
@@ -193,9 +194,10 @@ def mc_sds_grad(guidance: Guidance, rgb: torch.Tensor, prompt: str, t: int, n_sa
     b = rgb.shape[0] // guidance.num_views
     t_b = torch.full((b,), int(t), dtype=torch.long)
     gen = torch.Generator().manual_seed(seed)
-    grads = torch.stack([sds_loss(form, guidance, rgb.detach(), cond, c2w, t_range=(0.0, 1.0),
-                                  guidance_scale=guidance_scale, generator=gen, weighting=weighting,
-                                  recon_std_rescale=recon_std_rescale, t=t_b).grad for _ in range(n_samples)])
+    sds_cfg = SDSConfig(form=form, guidance_scale=guidance_scale, weighting=weighting,
+                        recon_std_rescale=recon_std_rescale)
+    grads = torch.stack([sds_loss(guidance, rgb.detach(), cond, c2w, sds_cfg, (0.0, 1.0), gen, t=t_b).grad
+                         for _ in range(n_samples)])
     return grads.mean(0), grads.std(0) / math.sqrt(n_samples)
 
 
