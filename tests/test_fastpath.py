@@ -32,7 +32,7 @@ def test_crop_equals_uncropped_inside_mask(model, k, lo, hi):
     d0, a0 = model.detailize(v, fast=False, crop=False)
     assert model.last_crop is None
     d1, a1 = model.detailize(v, fast=False, crop=True)
-    mask = structure_mask(v)
+    mask = structure_mask(v, 4, model.config.mask_dilate)  # the model's v_m
     if (lo, hi) != (0, k):
         assert model.last_crop is not None  # the test really exercises a crop
     np.testing.assert_allclose(d1[mask], d0[mask], rtol=1e-5, atol=1e-6)
@@ -75,7 +75,7 @@ def test_sparse_equals_dense_inside_mask(model, k, lo, hi):
     assert model.last_sparse is True
     if not hi:
         assert len({b - a for a, b in model.last_crop}) > 1  # a non-cubic crop
-    mask = structure_mask(v)
+    mask = structure_mask(v, 4, model.config.mask_dilate)
     np.testing.assert_allclose(d1[mask], d0[mask], rtol=1e-5, atol=1e-6)
     rim = dilate(mask)  # albedo: also one fine voxel outside the mask (the renderer's trilinear reads)
     np.testing.assert_allclose(a1[rim], a0[rim], rtol=1e-5, atol=1e-6)
@@ -112,7 +112,7 @@ def test_bf16_close_to_fp32(model, sparse):
     d0, a0 = model.detailize(v, fast=False, crop=False)
     d1, a1 = model.detailize(v, fast=True, sparse=sparse)
     assert model.last_path == fastpath.BF16_PATH and model.last_sparse is sparse
-    mask = structure_mask(v)
+    mask = structure_mask(v, 4, model.config.mask_dilate)
     assert d0[mask].std() > 0.05  # the outputs really vary, so the comparison means something
     # stated tolerance: bf16 keeps ~3 significant digits; after 9 layers we allow 2% of the density's maximum
     # and 0.02 in albedo (measured here: 0.6% and 0.004)
@@ -179,7 +179,7 @@ def test_one_detailizer_shared_by_two_threads_returns_each_thread_its_own_shape(
         assert len(got) == 15 and not wrong, f"{name}: calls {wrong} of 15 differ from the single-thread result"
 
 
-@pytest.mark.parametrize("mode,cell", [("triplane", 1), ("full", 1), ("triplane", 2), ("full", 4), ("sides", 2)])
+@pytest.mark.parametrize("mode,cell", [("triplane", 1), ("triplane", 2), ("triplane", 4)])  # "full"/"sides" retired
 def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(mode, cell):
     """The issue-11 heads (position planes, coordinate features, bounded density, solid interior, shell bias) use
     absolute fine-voxel coordinates: the crop passes its offset, so cropped == whole grid inside the mask, and a
@@ -187,7 +187,7 @@ def test_recipe_heads_crop_equals_uncropped_and_tile_beyond_the_planes(mode, cel
     (coordinate features at the rows' absolute voxels, planes gathered per point, the dense interior floor)
     equal the dense crop inside the mask, in fp32 to rounding and in bf16 to its rounding."""
     torch.manual_seed(0)
-    m = Detailizer(width=4, mask_dilate="fine", pos_grid=64, pos_grid_mode=mode, pos_grid_cell=cell, coord_features=3,
+    m = Detailizer(width=4, mask_dilate="fine", pos_grid=64, pos_grid_cell=cell, coord_features=3,
                    density_activation="sigmoid", density_scale=50.0, density_bias=3.0, solid_interior=2,
                    shell_bias=6.0).eval()
     with torch.no_grad():

@@ -103,8 +103,11 @@ def test_config_and_kwargs():
         DetailizerConfig(mask_dilate="big")
     with pytest.raises(ValueError, match="width"):
         DetailizerConfig(width=0)
-    with pytest.raises(ValueError, match="pos_grid_mode"):
-        DetailizerConfig(pos_grid=16, pos_grid_mode="tri")
+    with pytest.raises(ValueError, match="density_activation"):
+        DetailizerConfig(density_activation="sigmod")  # an unknown value is an error, never softplus
+    with pytest.raises(ValueError, match="pos_grid_mode.*retired"):  # only the triplane mode is left
+        DetailizerConfig.from_dict({"pos_grid": 16, "pos_grid_mode": "full"})
+    assert DetailizerConfig.from_dict({"pos_grid": 16, "pos_grid_mode": "triplane"}) == DetailizerConfig(pos_grid=16)
     s = Detailizer(width=8).summary(16)
     assert "586,052" in s and "K=64" in s and "RF=9" in s
 
@@ -155,13 +158,13 @@ def test_gradient_reaches_both_networks():
             assert p.grad is not None and p.grad.abs().sum() > 0, name
 
 
-@pytest.mark.parametrize("mode", ["triplane", "full", "sides"])
+@pytest.mark.parametrize("mode", ["triplane"])  # the "full" and "sides" modes are retired
 def test_position_texels_upsample_periodically_and_smoothly(mode):
     """pos_grid_cell = c stores (G/c)-sided grids and reads them linearly upsampled to G (issue 11: no detail finer
     than c voxels). Constant texels give a constant field; the field is periodic with period G (the grids tile
     space); neighbouring voxels differ by at most 1/c of the largest texel step; c = 1 reads the texels as they are."""
     torch.manual_seed(0)
-    m = Detailizer(width=2, pos_grid=16, pos_grid_mode=mode, pos_grid_cell=2)
+    m = Detailizer(width=2, pos_grid=16, pos_grid_cell=2)
     planes = {"triplane": 3, "sides": 2}.get(mode)
     shape = (1, 3, planes, 8, 8) if planes else (1, 3, 8, 8, 8)
     assert tuple(m.pos_albedo.shape) == shape
@@ -181,7 +184,7 @@ def test_position_texels_upsample_periodically_and_smoothly(mode):
         assert 0 < diff <= terms * step / 2 + 1e-5  # linear interpolation: a texel step spread over c = 2 voxels
     if mode == "sides":  # no xy plane: the field varies along z at every (x, y), so no column is constant along z
         assert (f - f.roll(1, -1)).abs().amax(-1).min() > 0
-    m1 = Detailizer(width=2, pos_grid=16, pos_grid_mode=mode, pos_grid_cell=1)
+    m1 = Detailizer(width=2, pos_grid=16, pos_grid_cell=1)
     with torch.no_grad():
         m1.pos_albedo.normal_()
         b = torch.arange(16)
