@@ -10,7 +10,7 @@ The tiny public API (everything else lives in the submodules the notebooks impor
     ad.strict_iou(density, voxels), ad.loose_iou(density, voxels)
 
     prior = ad.load_toy_prior()                              # the shipped toy multi-view prior (a Guidance)
-    result = ad.train_detailizer(ad.TrainConfig(prompt="a brick chair"), prior)
+    result = ad.train_detailizer(ad.TrainConfig.preset("toy", prompt="a brick chair"), prior)  # the toy recipe
 
 Visualisation (``artdeco_lite.ui.viz``, ``fieldviz``, ``widgets``) imports pyvista / ipywidgets and is not imported
 here, so ``import artdeco_lite`` stays light.

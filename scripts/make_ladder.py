@@ -58,7 +58,7 @@ def ladder_for(prompt: str, detailizer: str, steps_2d: int, steps_3d: int, prior
 
     style, category = parse_prompt(prompt)[:2]
     label, coarse = test_shapes(category, 1)[0]
-    cfg = TrainConfig(k=coarse.shape[0], prompt=prompt, category=category)
+    cfg = TrainConfig.preset("toy", k=coarse.shape[0], prompt=prompt, category=category)  # the shipped recipe
     prior = load_toy_prior(prior_path)
     c2w = canonical_views().c2w
     truth = truth_figures(style, coarse)
@@ -89,9 +89,9 @@ def ladder_for(prompt: str, detailizer: str, steps_2d: int, steps_3d: int, prior
     _, op32 = render_views(d, a, prior.image_size, 96, with_opacity=True)
     sil = (op32 > 0.5).float()  # the truth's silhouette at the prior's resolution, fixed
     t0 = time.perf_counter()
-    r = optimize_images(prior, prompt, c2w=c2w, steps=steps_2d, lr=SDS_2D_LR, form=cfg.sds_form,
-                        guidance_scale=cfg.guidance_scale, t_schedule=cfg.t_fixed,
-                        recon_std_rescale=cfg.recon_std_rescale, seed=0, snapshots=2, silhouette=sil,
+    r = optimize_images(prior, prompt, c2w=c2w, steps=steps_2d, lr=SDS_2D_LR, form=cfg.sds.form,
+                        guidance_scale=cfg.sds.guidance_scale, t_schedule=cfg.sds.t_range,
+                        recon_std_rescale=cfg.sds.recon_std_rescale, seed=0, snapshots=2, silhouette=sil,
                         init=torch.full((4, 3, prior.image_size, prior.image_size), 0.5))  # flat grey: no texture
     add_2d("sds_2d", r.final, sil, time.perf_counter() - t0)
 

@@ -3,7 +3,7 @@ shapes next to the toy world's truth and print its detail figures.
 
     python scripts/recipe_search.py NAME STYLE CATEGORY '{"pos_grid": 0, "coord_features": 0}'   # JSON overrides
 
-The overrides are relative to the TrainConfig defaults (the shipped recipe). Writes outputs/recipe_search/NAME/
+The overrides are relative to the toy preset (the shipped recipe). Writes outputs/recipe_search/NAME/
 (run folder: config.json, metrics.jsonl, previews) and outputs/recipe_search/sheet_NAME.png: the truth row above the
 output row, 4 canonical views of 4 unseen test shapes. The failure gallery in data/results/gallery/ came from these
 runs (data/README.md lists each one's overrides); one run is ~0.6-1 s per step on one thread.
@@ -99,8 +99,8 @@ def main(argv=None) -> int:
         print(f"recipe_search.py: the overrides must be a JSON object, got {over!r}", file=sys.stderr)
         return 2
     torch.set_num_threads(1)
-    cfg = TrainConfig(prompt=make_prompt(style, category), category=category, out_dir=str(OUT / name),
-                      checkpoint_every=0, **over)
+    cfg = TrainConfig.preset("toy", prompt=make_prompt(style, category), category=category, out_dir=str(OUT / name),
+                             checkpoint_every=0, **over)
     t0 = time.time()
     det = train_detailizer(cfg, load_toy_prior(), progress=True).detailizer.eval()
     minutes = (time.time() - t0) / 60
