@@ -32,7 +32,7 @@ def test_crop_equals_uncropped_inside_mask(model, k, lo, hi):
     d0, a0 = model.detailize(v, fast=False, crop=False)
     assert model.last_crop is None
     d1, a1 = model.detailize(v, fast=False, crop=True)
-    mask = structure_mask(v)
+    mask = structure_mask(v, 4, model.config.mask_dilate)  # the model's v_m
     if (lo, hi) != (0, k):
         assert model.last_crop is not None  # the test really exercises a crop
     np.testing.assert_allclose(d1[mask], d0[mask], rtol=1e-5, atol=1e-6)
@@ -75,7 +75,7 @@ def test_sparse_equals_dense_inside_mask(model, k, lo, hi):
     assert model.last_sparse is True
     if not hi:
         assert len({b - a for a, b in model.last_crop}) > 1  # a non-cubic crop
-    mask = structure_mask(v)
+    mask = structure_mask(v, 4, model.config.mask_dilate)
     np.testing.assert_allclose(d1[mask], d0[mask], rtol=1e-5, atol=1e-6)
     rim = dilate(mask)  # albedo: also one fine voxel outside the mask (the renderer's trilinear reads)
     np.testing.assert_allclose(a1[rim], a0[rim], rtol=1e-5, atol=1e-6)
@@ -112,7 +112,7 @@ def test_bf16_close_to_fp32(model, sparse):
     d0, a0 = model.detailize(v, fast=False, crop=False)
     d1, a1 = model.detailize(v, fast=True, sparse=sparse)
     assert model.last_path == fastpath.BF16_PATH and model.last_sparse is sparse
-    mask = structure_mask(v)
+    mask = structure_mask(v, 4, model.config.mask_dilate)
     assert d0[mask].std() > 0.05  # the outputs really vary, so the comparison means something
     # stated tolerance: bf16 keeps ~3 significant digits; after 9 layers we allow 2% of the density's maximum
     # and 0.02 in albedo (measured here: 0.6% and 0.004)

@@ -104,8 +104,11 @@ def test_config_and_kwargs():
         DetailizerConfig(mask_dilate="big")
     with pytest.raises(ValueError, match="width"):
         DetailizerConfig(width=0)
-    with pytest.raises(ValueError, match="pos_grid_mode"):
-        DetailizerConfig(pos_grid=16, pos_grid_mode="tri")
+    with pytest.raises(ValueError, match="density_activation"):
+        DetailizerConfig(density_activation="sigmod")  # an unknown value is an error, never softplus
+    with pytest.raises(ValueError, match="pos_grid_mode.*retired"):  # only the triplane mode is left
+        DetailizerConfig.from_dict({"pos_grid": 16, "pos_grid_mode": "full"})
+    assert DetailizerConfig.from_dict({"pos_grid": 16, "pos_grid_mode": "triplane"}) == DetailizerConfig(pos_grid=16)
     s = Detailizer(width=8).summary(16)
     assert "586,052" in s and "K=64" in s and "RF=9" in s
 

@@ -18,14 +18,16 @@ class UsageError(ValueError):
 def config_overrides(pairs, config_cls) -> dict:
     """``["guidance_scale=7.5", "mask_dilate=fine"]`` -> {field: value}; values are read as JSON, else as text.
 
-    ``pairs`` are the ``--set FIELD=VALUE`` arguments; a key that is not a field of the dataclass ``config_cls``
-    (or a pair without ``=``) is a :class:`UsageError`.
+    ``pairs`` are the ``--set FIELD=VALUE`` arguments; a key that ``config_cls`` does not accept (its fields, or
+    for :class:`~artdeco_lite.train_config.TrainConfig` its ``accepts``: dotted section names and the older flat
+    names) or a pair without ``=`` is a :class:`UsageError`.
     """
     names = {f.name for f in dataclasses.fields(config_cls)}
+    known = getattr(config_cls, "accepts", names.__contains__)  # TrainConfig: dotted and older flat names too
     out = {}
     for pair in pairs or ():
         key, sep, text = pair.partition("=")
-        if not sep or key not in names:
+        if not sep or not known(key):
             raise UsageError(f"--set wants FIELD=VALUE with a {config_cls.__name__} field; got {pair!r}")
         try:
             out[key] = json.loads(text)
