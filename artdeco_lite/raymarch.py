@@ -5,6 +5,9 @@ every ray), so the same picture and gradients up to float rounding (tests: 1e-5)
 
 * :func:`sample_grid` -- the one trilinear lookup both marchers use (``F.grid_sample``, ``align_corners=False``:
   voxel centres at -1 + (i + 1/2) 2 / K, the convention of :mod:`artdeco_lite.voxels`), at world points (x, y, z).
+* :func:`density_normals` -- outward normals n = -grad sigma / |grad sigma| of the trilinearly read density, by
+  central differences (6 more reads of :func:`sample_grid` per sample); :func:`sample_features` -- the per-sample
+  (sigma, colour [+ normal]) both marchers composite, so normals get exactly the albedo's weights w_i.
 * :func:`cell_occupancy` -- a sample at voxel coordinates u = (p + 1) K / 2 reads the 2^3 voxels
   floor(u - 1/2) + {0, 1}^3 (its trilinear *cell*). A cell none of whose voxels is occupied gives sigma = 0
   exactly, so its samples are dropped (an exact test; tighter than "nearest voxel in the dilated occupancy").
@@ -24,8 +27,10 @@ import itertools
 import torch
 import torch.nn.functional as F
 
-__all__ = ["ray_box_intersect", "sample_grid", "cell_occupancy", "CompositePacked", "march_packed"]
+__all__ = ["ray_box_intersect", "sample_grid", "density_normals", "sample_features", "cell_occupancy",
+           "CompositePacked", "march_packed", "NORMAL_EPS"]
 
+NORMAL_EPS = 1e-3  # |grad sigma| regulariser (density / length units; a surface's gradient is ~ sigma K / 4 >> 1)
 _CORNERS = list(itertools.product((0, 1), repeat=3))  # (dx, dy, dz), x outermost
 
 
@@ -59,6 +64,33 @@ def sample_grid(grid: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     out = F.grid_sample(grid[None], pts.flip(-1).reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="zeros",
                         align_corners=False)
     return out.reshape(grid.shape[0], -1).T
+
+
+def density_normals(grid: torch.Tensor, pts: torch.Tensor, eps: float = NORMAL_EPS) -> torch.Tensor:
+    """Outward unit normals of the density field, n = -grad sigma / sqrt(|grad sigma|^2 + eps^2), at world points.
+
+    grid : (C, K, K, K) [c, x, y, z], channel 0 = density; pts : (N, 3) world (x, y, z). Returns (N, 3) world frame.
+    grad sigma by central differences of the trilinear read over one fine voxel, h = 2 / K:
+    d sigma / dx ~ (sigma(p + h e_x) - sigma(p - h e_x)) / (2 h), etc. (at voxel centres: ``np.gradient`` of the grid).
+    Sign: the official ART-DECO forward difference points inward (+grad sigma); here n = -grad sigma, outward
+    (DreamFusion §3.1; threestudio's fix e9880d8). Where the field is flat (|grad sigma| << eps) n -> 0.
+    """
+    h = 2.0 / grid.shape[-1]
+    off = h * torch.eye(3, dtype=pts.dtype, device=pts.device)
+    stencil = torch.cat([off, -off])  # (6, 3): +x, +y, +z, -x, -y, -z
+    s = sample_grid(grid[:1], (pts[:, None, :] + stencil).reshape(-1, 3)).reshape(-1, 2, 3)
+    g = (s[:, 0] - s[:, 1]) / (2 * h)  # (N, 3) grad sigma
+    return -g / (g.square().sum(-1, keepdim=True) + eps * eps).sqrt()
+
+
+def sample_features(grid: torch.Tensor, pts: torch.Tensor, normals: bool = False):
+    """What both marchers composite at each sample: grid (C, K, K, K), pts (N, 3) -> sigma (N,) and colour
+    (N, C - 1 + 3 normals): the grid's channels 1: (albedo), then, if ``normals``, the world normal."""
+    vals = sample_grid(grid, pts)
+    color = vals[:, 1:]
+    if normals:
+        color = torch.cat([color, density_normals(grid, pts)], 1)
+    return vals[:, 0], color
 
 
 def cell_occupancy(occ: torch.Tensor) -> torch.Tensor:
@@ -142,13 +174,15 @@ def _candidates(occ_cell, o, d, jitter, n_samples, near, far, near_o, far_o, chu
     return torch.cat(rays), torch.cat(steps).to(o.dtype), delta, i_lo
 
 
-def march_packed(grid, o, d, jitter, n_samples, occ, chunk):
+def march_packed(grid, o, d, jitter, n_samples, occ, chunk, normals=False):
     """Empty-space-skipping marcher for one shape; same samples and result as the dense marcher.
 
     grid (C, K, K, K) [c, x, y, z]; o, d (R, 3) rays in (x, y, z); jitter (R,); occ (K, K, K) bool [x, y, z],
-    the voxels that may be non-zero. Returns opacity (R,), rgb (R, 3) or None, depth (R,)."""
+    the voxels that may be non-zero. Returns opacity (R,), features (R, C - 1 + 3 normals) or None (the composited
+    :func:`sample_features`: albedo, then the world normal if ``normals``), depth (R,)."""
     R, C, K = o.shape[0], grid.shape[0], grid.shape[-1]
-    empty = (grid.new_zeros(R), grid.new_zeros(R, 3) if C > 1 else None, grid.new_zeros(R))
+    Cc = C - 1 + 3 * bool(normals)
+    empty = (grid.new_zeros(R), grid.new_zeros(R, Cc) if Cc else None, grid.new_zeros(R))
     nz = occ.nonzero()
     if nz.shape[0] == 0:
         return empty
@@ -168,10 +202,9 @@ def march_packed(grid, o, d, jitter, n_samples, occ, chunk):
     n_r, jit_r, lo_r, delta_r = per_ray.unbind(1)
     t = n_r + ((lo_r + step) + jit_r) * delta_r
     pts = torch.addcmul(o[idx].index_select(0, ray), t[:, None], d[idx].index_select(0, ray))
-    vals = sample_grid(grid, pts)  # (N, C)
-    color = vals[:, 1:]
-    op, rgb, dep = CompositePacked.apply(vals[:, 0] * delta_r, color, t, ray, idx.shape[0])
+    sigma, color = sample_features(grid, pts, normals)  # (N,), (N, Cc)
+    op, rgb, dep = CompositePacked.apply(sigma * delta_r, color, t, ray, idx.shape[0])
     out_op = grid.new_zeros(R).index_copy(0, idx, op)
     out_dep = grid.new_zeros(R).index_copy(0, idx, dep)
-    out_rgb = grid.new_zeros(R, 3).index_copy(0, idx, rgb) if C > 1 else None
+    out_rgb = grid.new_zeros(R, Cc).index_copy(0, idx, rgb) if Cc else None
     return out_op, out_rgb, out_dep

@@ -27,6 +27,18 @@ sampled where a sample's trilinear cell holds an occupied voxel, and the kept sa
 and composited at once (packed), with hand-written backwards (:mod:`artdeco_lite.raymarch`). Skipped samples
 have sigma = 0 exactly, so the picture is the same and so are the gradients wrt albedo and wrt every voxel
 inside ``occupancy`` (default ``density > 0``).
+
+Normal maps (``normals=True``; the geometry the albedo render hides, shown to the prior): per sample the outward
+normal n_i = -grad sigma / |grad sigma| of the trilinearly read density, by central differences over one fine
+voxel (:func:`artdeco_lite.raymarch.density_normals`; 6 more density reads per sample). The official ART-DECO forward
+difference points inward (+grad sigma); here n = -grad sigma, outward. The normals are composited with the albedo's
+weights, as three more colour channels of the same compositing call, N = sum_i w_i n_i (not renormalised: a
+half-transparent or flat-field pixel has |N| < 1), rotated into the **camera frame** of :mod:`artdeco_lite.cameras`
+(OpenGL: x right, y up, z towards the viewer; a face looking at the camera is (0, 0, 1)) and mapped to RGB like
+the albedo: normal = sum_i w_i (R^T n_i + 1) / 2 + (1 - opacity) * normal_background = (R^T N + opacity) / 2 + ...
+The default normal background is **white**: no unit normal maps to (1, 1, 1) (the nearest, (1, 1, 1)/sqrt 3, is
+(0.79, 0.79, 0.79)), so the silhouette is always visible, whereas (0.5, 0.5, 1) would hide the outline of every
+face that looks at the camera; white is also the albedo render's default background.
 """
 from __future__ import annotations
 
@@ -36,7 +48,7 @@ import numpy as np
 import torch
 
 from .cameras import Cameras, get_rays
-from .raymarch import march_packed, ray_box_intersect, sample_grid
+from .raymarch import march_packed, ray_box_intersect, sample_features, sample_grid
 
 __all__ = ["RenderOutput", "render", "render_coarse_opacity", "ray_box_intersect", "sample_grid",
            "composite"]
@@ -48,11 +60,14 @@ COARSE_DENSITY = 100.0  # official code: the coarse mask is rendered at density 
 class RenderOutput:
     """rgb (V, 3, H, W) composited on the background; opacity (V, 1, H, W) = sum of weights (the
     "rendered mask" m_i of Eq. (2)); depth (V, 1, H, W) = sum_i w_i t_i, the expected distance from the
-    camera centre (0 where nothing is hit; divide by opacity for the depth of the surface)."""
+    camera centre (0 where nothing is hit; divide by opacity for the depth of the surface); normal (V, 3, H, W)
+    in [0, 1], the camera-space normal map (n + 1) / 2 over its background, only with ``render(normals=True)``
+    (else None; see the module docstring)."""
 
     rgb: torch.Tensor
     opacity: torch.Tensor
     depth: torch.Tensor
+    normal: torch.Tensor | None = None
 
 
 # --------------------------------------------------------------------------- building blocks
@@ -119,11 +134,11 @@ def _background(background, V, H, W, generator, like):
 
 
 # --------------------------------------------------------------------------- per-shape marchers
-def _march_dense(grid, o, d, jitter, n_samples, chunk):
+def _march_dense(grid, o, d, jitter, n_samples, chunk, normals=False):
     """Reference path: every sample of every ray. grid (C,K,K,K) [c, x, y, z]; o, d (R,3) in (x,y,z); jitter (R,).
 
-    Returns opacity (R,), rgb (R,3) or None, depth (R,)."""
-    C = grid.shape[0]
+    Returns opacity (R,), features (R, C - 1 + 3 normals) or None (albedo, then the world normal), depth (R,)."""
+    Cc = grid.shape[0] - 1 + 3 * bool(normals)
     near, far, hit = ray_box_intersect(o, d)
     steps = torch.arange(n_samples, device=o.device).to(o.dtype)
     ops, rgbs, depths = [], [], []
@@ -133,14 +148,16 @@ def _march_dense(grid, o, d, jitter, n_samples, chunk):
         delta = (far[sl, None] - n0).clamp(min=0.0) / n_samples  # (Rc, 1) bin width; 0 for rays that miss
         t = n0 + (steps + jitter[sl, None]) * delta  # (Rc, S) sample distances
         pts = o[sl, None] + t[..., None] * d[sl, None]  # (Rc, S, 3)
-        vals = sample_grid(grid, pts.reshape(-1, 3)).reshape(*t.shape, C)
-        _, op, rgb, dep = composite(vals[..., 0], delta, vals[..., 1:] if C > 1 else None, t)
+        sigma, color = sample_features(grid, pts.reshape(-1, 3), normals)
+        _, op, rgb, dep = composite(sigma.reshape(t.shape), delta, color.reshape(*t.shape, Cc) if Cc else None, t)
         ops.append(op), rgbs.append(rgb), depths.append(dep)
-    return torch.cat(ops), (torch.cat(rgbs) if C > 1 else None), torch.cat(depths)
+    return torch.cat(ops), (torch.cat(rgbs) if Cc else None), torch.cat(depths)
 
 
-def _render_grids(grid, cameras, H, W, n_samples, stratified, generator, occupancy, skip_empty, chunk):
-    """grid (B,C,K,K,K). Returns opacity (V,1,H,W), rgb (V,3,H,W) or None, depth (V,1,H,W)."""
+def _render_grids(grid, cameras, H, W, n_samples, stratified, generator, occupancy, skip_empty, chunk,
+                  normals=False):
+    """grid (B,C,K,K,K). Returns opacity (V,1,H,W), rgb (V,3,H,W) or None, depth (V,1,H,W), and the composited
+    world normal N = sum_i w_i n_i (V,3,H,W) if ``normals`` (else None)."""
     B, C, K = grid.shape[0], grid.shape[1], grid.shape[-1]
     V = len(cameras)
     if V == 0 or V % B:
@@ -156,12 +173,25 @@ def _render_grids(grid, cameras, H, W, n_samples, stratified, generator, occupan
     else:
         jitter = torch.full((B, o.shape[1]), 0.5, dtype=o.dtype, device=o.device)
     occ = (grid[:, 0].detach() > 0 if occupancy is None else occupancy) if skip_empty else None
-    res = [_march_dense(grid[b], o[b], d[b], jitter[b], n_samples, chunk) if occ is None else
-           march_packed(grid[b], o[b], d[b], jitter[b], n_samples, occ[b], chunk) for b in range(B)]
+    res = [_march_dense(grid[b], o[b], d[b], jitter[b], n_samples, chunk, normals) if occ is None else
+           march_packed(grid[b], o[b], d[b], jitter[b], n_samples, occ[b], chunk, normals) for b in range(B)]
     opacity = torch.cat([r[0] for r in res]).reshape(V, 1, H, W)
     depth = torch.cat([r[2] for r in res]).reshape(V, 1, H, W)
-    rgb = None if C == 1 else torch.cat([r[1] for r in res]).reshape(V, H, W, 3).permute(0, 3, 1, 2)
-    return opacity, rgb, depth
+    feats = None if C == 1 and not normals else \
+        torch.cat([r[1] for r in res]).reshape(V, H, W, -1).permute(0, 3, 1, 2)  # (V, C - 1 [+ 3], H, W)
+    rgb = None if C == 1 else feats[:, :C - 1]
+    return opacity, rgb, depth, (feats[:, -3:] if normals else None)
+
+
+def _normal_map(n_world, opacity, cameras, bg):
+    """Camera-space normal map in [0, 1]: n_world (V,3,H,W) = sum_i w_i n_i, opacity (V,1,H,W), bg (V,3,1|H,1|W).
+
+    R = c2w[:3, :3] has the camera's right, up and back axes as columns, so n_cam = R^T n (OpenGL axes);
+    sum_i w_i (R^T n_i + 1) / 2 = (R^T N + opacity) / 2 (rotation and mapping are linear, so they commute with the
+    compositing sum), plus the background's remainder (1 - opacity) bg."""
+    rot = cameras.c2w[:, :3, :3].to(n_world)
+    n_cam = torch.einsum("vji,vjhw->vihw", rot, n_world)
+    return 0.5 * (n_cam + opacity) + (1.0 - opacity) * bg
 
 
 def _check_occupancy(occupancy, density):
@@ -181,7 +211,7 @@ def _check_occupancy(occupancy, density):
 # --------------------------------------------------------------------------- public API
 def render(density, albedo, cameras: Cameras, H: int, W: int, n_samples: int = 64, stratified: bool = False,
            generator: torch.Generator | None = None, background=None, skip_empty: bool = True,
-           chunk: int = 8192, occupancy=None) -> RenderOutput:
+           chunk: int = 8192, occupancy=None, normals: bool = False, normal_background=None) -> RenderOutput:
     """Render density/albedo grids from ``cameras``: x_i = R(v_d, v_a; c_i) of paper §3.2.
 
     Parameters
@@ -199,10 +229,15 @@ def render(density, albedo, cameras: Cameras, H: int, W: int, n_samples: int = 6
     chunk : rays marched at once (bounds the memory of the forward pass).
     occupancy : optional (B, 1, K, K, K) or (K, K, K) mask of the voxels that may be non-zero (e.g. the
         structure mask); default ``density > 0``. Gradients wrt density are exact inside it.
+    normals : also render the camera-space normal map (6 more density reads per sample; see the module docstring).
+        The other outputs, and the random draws, are the same as with ``normals=False``.
+    normal_background : the normal map's background, as ``background`` (default None = white); "random" is
+        drawn after the jitter.
 
     Returns
     -------
-    RenderOutput with rgb (V, 3, H, W), opacity (V, 1, H, W), depth (V, 1, H, W).
+    RenderOutput with rgb (V, 3, H, W), opacity (V, 1, H, W), depth (V, 1, H, W), and normal (V, 3, H, W) in
+    [0, 1] if ``normals`` (else None).
     """
     density, albedo = _as_batched(density, albedo)
     if albedo is None:
@@ -213,9 +248,13 @@ def render(density, albedo, cameras: Cameras, H: int, W: int, n_samples: int = 6
     V = len(cameras)
     bg = _background(background, V, H, W, generator, density)
     grid = torch.cat([density, albedo], dim=1)  # (B, 4, K, K, K): one trilinear lookup for all channels
-    opacity, rgb, depth = _render_grids(grid, cameras, H, W, n_samples, stratified, generator, occ, skip_empty,
-                                        chunk)
-    return RenderOutput(rgb + (1.0 - opacity) * bg, opacity, depth)
+    opacity, rgb, depth, n_world = _render_grids(grid, cameras, H, W, n_samples, stratified, generator, occ,
+                                                 skip_empty, chunk, normals)
+    out = RenderOutput(rgb + (1.0 - opacity) * bg, opacity, depth)
+    if normals:
+        nbg = _background(normal_background, V, H, W, generator, density)
+        out.normal = _normal_map(n_world, opacity, cameras.to(density.device), nbg)
+    return out
 
 
 def render_coarse_opacity(mask, cameras: Cameras, H: int, W: int, density: float = COARSE_DENSITY,
@@ -229,6 +268,6 @@ def render_coarse_opacity(mask, cameras: Cameras, H: int, W: int, density: float
     m, _ = _as_batched(mask, None)
     if ((m != 0) & (m != 1)).any():
         raise ValueError("mask must be binary (0/1)")
-    opacity, _, _ = _render_grids(m * density, cameras, H, W, n_samples, stratified, generator, None, skip_empty,
-                                  chunk)
+    opacity, _, _, _ = _render_grids(m * density, cameras, H, W, n_samples, stratified, generator, None,
+                                     skip_empty, chunk)
     return opacity
