@@ -6,8 +6,8 @@ every ray), so the same picture and gradients up to float rounding (tests: 1e-5)
 * :func:`sample_grid` -- the one trilinear lookup both marchers use (``F.grid_sample``, ``align_corners=False``:
   voxel centres at -1 + (i + 1/2) 2 / K, the convention of :mod:`artdeco_lite.voxels`), at world points (x, y, z).
 * :func:`density_normals` -- outward normals n = -grad sigma / |grad sigma| of the trilinearly read density, by
-  central differences (6 more reads of :func:`sample_grid` per sample); :func:`sample_features` -- the per-sample
-  (sigma, colour [+ normal]) both marchers composite, so normals get exactly the albedo's weights w_i.
+  central differences over one voxel, read in one go from :func:`density_gradient_grid`; :func:`sample_features`
+  -- the per-sample (sigma, colour [+ normal]) both marchers composite, so normals get the albedo's weights w_i.
 * :func:`cell_occupancy` -- a sample at voxel coordinates u = (p + 1) K / 2 reads the 2^3 voxels
   floor(u - 1/2) + {0, 1}^3 (its trilinear *cell*). A cell none of whose voxels is occupied gives sigma = 0
   exactly, so its samples are dropped (an exact test; tighter than "nearest voxel in the dilated occupancy").
@@ -27,8 +27,8 @@ import itertools
 import torch
 import torch.nn.functional as F
 
-__all__ = ["ray_box_intersect", "sample_grid", "density_normals", "sample_features", "cell_occupancy",
-           "CompositePacked", "march_packed", "NORMAL_EPS"]
+__all__ = ["ray_box_intersect", "sample_grid", "density_gradient_grid", "density_normals",
+           "sample_features", "cell_occupancy", "CompositePacked", "march_packed", "NORMAL_EPS"]
 
 NORMAL_EPS = 1e-3  # |grad sigma| regulariser (density / length units; a surface's gradient is ~ sigma K / 4 >> 1)
 _CORNERS = list(itertools.product((0, 1), repeat=3))  # (dx, dy, dz), x outermost
@@ -66,30 +66,49 @@ def sample_grid(grid: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     return out.reshape(grid.shape[0], -1).T
 
 
-def density_normals(grid: torch.Tensor, pts: torch.Tensor, eps: float = NORMAL_EPS) -> torch.Tensor:
+def density_gradient_grid(grid: torch.Tensor) -> torch.Tensor:
+    """Central differences of the density over one fine voxel, on the voxels around the grid.
+
+    grid : (C, K, K, K) [c, x, y, z], channel 0 = density sigma (zero outside the grid, as :func:`sample_grid`).
+    Returns (3, K + 2, K + 2, K + 2): entry i holds (sigma[c + e] - sigma[c - e]) / (2 h) for voxel c = i - 1 and
+    each axis e, h = 2 / K, so it covers [-1 - h, 1 + h]^3 (one voxel more on each side than the grid).
+
+    Why: trilinear interpolation is linear and shifts by whole voxels, so reading this grid trilinearly at p equals
+    (sigma(p + h e) - sigma(p - h e)) / (2 h) of the trilinearly read density, exactly (for p in [-1, 1]^3, whose
+    trilinear corners are voxels -1..K) -- the 6 extra reads per sample become one 3-channel read.
+    """
+    K = grid.shape[-1]
+    v = F.pad(grid[0], (2,) * 6)  # (K + 4)^3, voxel c at c + 2
+    mid = slice(1, K + 3)  # voxel c = i - 1 of the output is v[c + 2] = v[i + 1]
+    gx = v[2:, mid, mid] - v[:-2, mid, mid]
+    gy = v[mid, 2:, mid] - v[mid, :-2, mid]
+    gz = v[mid, mid, 2:] - v[mid, mid, :-2]
+    return torch.stack([gx, gy, gz]) * (K / 4.0)  # 1 / (2 h) = K / 4
+
+
+def density_normals(grad_grid: torch.Tensor, pts: torch.Tensor, eps: float = NORMAL_EPS) -> torch.Tensor:
     """Outward unit normals of the density field, n = -grad sigma / sqrt(|grad sigma|^2 + eps^2), at world points.
 
-    grid : (C, K, K, K) [c, x, y, z], channel 0 = density; pts : (N, 3) world (x, y, z). Returns (N, 3) world frame.
-    grad sigma by central differences of the trilinear read over one fine voxel, h = 2 / K:
-    d sigma / dx ~ (sigma(p + h e_x) - sigma(p - h e_x)) / (2 h), etc. (at voxel centres: ``np.gradient`` of the grid).
+    grad_grid : (3, K + 2, K + 2, K + 2) from :func:`density_gradient_grid`; pts : (N, 3) world (x, y, z) in
+    [-1, 1]^3. Returns (N, 3) in the world frame. grad sigma is the central difference of the trilinearly read
+    density over one fine voxel, h = 2 / K: d sigma / dx ~ (sigma(p + h e_x) - sigma(p - h e_x)) / (2 h), etc.
+    (at voxel centres: ``np.gradient`` of the grid).
     Sign: the official ART-DECO forward difference points inward (+grad sigma); here n = -grad sigma, outward
     (DreamFusion §3.1; threestudio's fix e9880d8). Where the field is flat (|grad sigma| << eps) n -> 0.
     """
-    h = 2.0 / grid.shape[-1]
-    off = h * torch.eye(3, dtype=pts.dtype, device=pts.device)
-    stencil = torch.cat([off, -off])  # (6, 3): +x, +y, +z, -x, -y, -z
-    s = sample_grid(grid[:1], (pts[:, None, :] + stencil).reshape(-1, 3)).reshape(-1, 2, 3)
-    g = (s[:, 0] - s[:, 1]) / (2 * h)  # (N, 3) grad sigma
+    h = 2.0 / (grad_grid.shape[-1] - 2)
+    g = sample_grid(grad_grid, pts * (1.0 / (1.0 + h)))  # the (K + 2)-grid spans [-1 - h, 1 + h]^3
     return -g / (g.square().sum(-1, keepdim=True) + eps * eps).sqrt()
 
 
-def sample_features(grid: torch.Tensor, pts: torch.Tensor, normals: bool = False):
+def sample_features(grid: torch.Tensor, pts: torch.Tensor, grad_grid: torch.Tensor | None = None):
     """What both marchers composite at each sample: grid (C, K, K, K), pts (N, 3) -> sigma (N,) and colour
-    (N, C - 1 + 3 normals): the grid's channels 1: (albedo), then, if ``normals``, the world normal."""
+    (N, C - 1 [+ 3]): the grid's channels 1: (albedo), then, given ``grad_grid`` (:func:`density_gradient_grid`),
+    the world normal. (The albedo read is the one of ``normals=False``, bit for bit.)"""
     vals = sample_grid(grid, pts)
     color = vals[:, 1:]
-    if normals:
-        color = torch.cat([color, density_normals(grid, pts)], 1)
+    if grad_grid is not None:
+        color = torch.cat([color, density_normals(grad_grid, pts)], 1)
     return vals[:, 0], color
 
 
@@ -202,7 +221,7 @@ def march_packed(grid, o, d, jitter, n_samples, occ, chunk, normals=False):
     n_r, jit_r, lo_r, delta_r = per_ray.unbind(1)
     t = n_r + ((lo_r + step) + jit_r) * delta_r
     pts = torch.addcmul(o[idx].index_select(0, ray), t[:, None], d[idx].index_select(0, ray))
-    sigma, color = sample_features(grid, pts, normals)  # (N,), (N, Cc)
+    sigma, color = sample_features(grid, pts, density_gradient_grid(grid) if normals else None)  # (N,), (N, Cc)
     op, rgb, dep = CompositePacked.apply(sigma * delta_r, color, t, ray, idx.shape[0])
     out_op = grid.new_zeros(R).index_copy(0, idx, op)
     out_dep = grid.new_zeros(R).index_copy(0, idx, dep)

@@ -30,7 +30,8 @@ inside ``occupancy`` (default ``density > 0``).
 
 Normal maps (``normals=True``; the geometry the albedo render hides, shown to the prior): per sample the outward
 normal n_i = -grad sigma / |grad sigma| of the trilinearly read density, by central differences over one fine
-voxel (:func:`artdeco_lite.raymarch.density_normals`; 6 more density reads per sample). The official ART-DECO forward
+voxel (:func:`artdeco_lite.raymarch.density_normals`; the 6 density reads per sample are one 3-channel read of
+the grid's central differences, the same numbers by linearity of trilinear reads). The official ART-DECO forward
 difference points inward (+grad sigma); here n = -grad sigma, outward. The normals are composited with the albedo's
 weights, as three more colour channels of the same compositing call, N = sum_i w_i n_i (not renormalised: a
 half-transparent or flat-field pixel has |N| < 1), rotated into the **camera frame** of :mod:`artdeco_lite.cameras`
@@ -48,7 +49,7 @@ import numpy as np
 import torch
 
 from .cameras import Cameras, get_rays
-from .raymarch import march_packed, ray_box_intersect, sample_features, sample_grid
+from .raymarch import density_gradient_grid, march_packed, ray_box_intersect, sample_features, sample_grid
 
 __all__ = ["RenderOutput", "render", "render_coarse_opacity", "ray_box_intersect", "sample_grid",
            "composite"]
@@ -139,6 +140,7 @@ def _march_dense(grid, o, d, jitter, n_samples, chunk, normals=False):
 
     Returns opacity (R,), features (R, C - 1 + 3 normals) or None (albedo, then the world normal), depth (R,)."""
     Cc = grid.shape[0] - 1 + 3 * bool(normals)
+    grad_grid = density_gradient_grid(grid) if normals else None
     near, far, hit = ray_box_intersect(o, d)
     steps = torch.arange(n_samples, device=o.device).to(o.dtype)
     ops, rgbs, depths = [], [], []
@@ -148,7 +150,7 @@ def _march_dense(grid, o, d, jitter, n_samples, chunk, normals=False):
         delta = (far[sl, None] - n0).clamp(min=0.0) / n_samples  # (Rc, 1) bin width; 0 for rays that miss
         t = n0 + (steps + jitter[sl, None]) * delta  # (Rc, S) sample distances
         pts = o[sl, None] + t[..., None] * d[sl, None]  # (Rc, S, 3)
-        sigma, color = sample_features(grid, pts.reshape(-1, 3), normals)
+        sigma, color = sample_features(grid, pts.reshape(-1, 3), grad_grid)
         _, op, rgb, dep = composite(sigma.reshape(t.shape), delta, color.reshape(*t.shape, Cc) if Cc else None, t)
         ops.append(op), rgbs.append(rgb), depths.append(dep)
     return torch.cat(ops), (torch.cat(rgbs) if Cc else None), torch.cat(depths)
@@ -229,7 +231,8 @@ def render(density, albedo, cameras: Cameras, H: int, W: int, n_samples: int = 6
     chunk : rays marched at once (bounds the memory of the forward pass).
     occupancy : optional (B, 1, K, K, K) or (K, K, K) mask of the voxels that may be non-zero (e.g. the
         structure mask); default ``density > 0``. Gradients wrt density are exact inside it.
-    normals : also render the camera-space normal map (6 more density reads per sample; see the module docstring).
+    normals : also render the camera-space normal map (one more 3-channel read per sample, equal to 6 density
+        reads; see the module docstring).
         The other outputs, and the random draws, are the same as with ``normals=False``.
     normal_background : the normal map's background, as ``background`` (default None = white); "random" is
         drawn after the jitter.

@@ -36,13 +36,40 @@ def angle_deg(a, b):
     return torch.rad2deg(torch.acos((a * b).sum(1).clamp(-1, 1)))
 
 
-def test_density_normals_point_outward_and_are_unit():
+def central_difference_6_reads(grid, pts):
+    """The definition: (sigma(p + h e) - sigma(p - h e)) / (2 h), h = 2 / K, of the trilinear read, per axis e."""
+    h = 2.0 / grid.shape[-1]
+    e = h * torch.eye(3, dtype=pts.dtype)
+    return torch.stack([(raymarch.sample_grid(grid[:1], pts + e[k]) - raymarch.sample_grid(grid[:1], pts - e[k]))[:, 0]
+                        for k in range(3)], 1) / (2 * h)
+
+
+def test_gradient_grid_read_is_the_6_read_central_difference():
+    g = torch.Generator().manual_seed(0)
+    grid = torch.rand(4, 8, 8, 8, generator=g, dtype=torch.float64) * 5
+    pts = torch.rand(500, 3, generator=g, dtype=torch.float64) * 2 - 1
+    pts[:50] = pts[:50].sign() * (1 - torch.rand(50, 3, generator=g, dtype=torch.float64) * 0.2)  # near the faces
+    pts[50, :] = torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64)  # a corner
+    G = raymarch.density_gradient_grid(grid)
+    assert G.shape == (3, 10, 10, 10)
+    assert torch.allclose(raymarch.sample_grid(G, pts / (1 + 2 / 8)), central_difference_6_reads(grid, pts),
+                          atol=1e-10)
+
+
+def test_sample_features_reads_sigma_albedo_and_the_outward_normal():
     d = ball()[0]
-    pts = torch.tensor([[0.4, 0.0, 0.0], [0.0, -0.3, 0.0], [0.2, 0.2, 0.2]])
-    n = raymarch.density_normals(d, pts)
-    assert torch.allclose(n, F.normalize(pts, dim=1), atol=1e-2)  # radial, outward (-grad sigma)
-    assert torch.allclose(n.norm(dim=1), torch.ones(3), atol=1e-5)
-    assert raymarch.density_normals(torch.full((1, 8, 8, 8), 3.0), torch.zeros(1, 3)).abs().max() < 1e-5  # flat: 0
+    grid = torch.cat([d, torch.rand(3, *d.shape[1:], generator=torch.Generator().manual_seed(1))])
+    pts = torch.tensor([[0.4, 0.0, 0.0], [0.0, -0.3, 0.0], [0.2, 0.2, 0.2], [0.9, -1.0, 0.3]])
+    sigma, color = raymarch.sample_features(grid, pts, raymarch.density_gradient_grid(grid))
+    ref_sigma, ref_albedo = raymarch.sample_features(grid, pts)
+    assert torch.equal(sigma, ref_sigma) and torch.equal(color[:, :3], ref_albedo)
+    n = color[:, 3:]
+    assert torch.allclose(n[:3], F.normalize(pts[:3], dim=1), atol=1e-2)  # radial, outward (-grad sigma)
+    assert torch.allclose(n[:3].norm(dim=1), torch.ones(3), atol=1e-5)
+    g = central_difference_6_reads(grid, pts)
+    assert torch.allclose(n, -g / (g.square().sum(1, keepdim=True) + raymarch.NORMAL_EPS ** 2).sqrt(), atol=1e-5)
+    flat = raymarch.density_gradient_grid(torch.full((1, 8, 8, 8), 3.0))
+    assert raymarch.density_normals(flat, torch.zeros(1, 3)).abs().max() == 0  # a flat field has no normal
 
 
 def test_ball_normals_are_radial():
