@@ -232,8 +232,8 @@ def render(density, albedo, cameras: Cameras, H: int, W: int, n_samples: int = 6
     occupancy : optional (B, 1, K, K, K) or (K, K, K) mask of the voxels that may be non-zero (e.g. the
         structure mask); default ``density > 0``. Gradients wrt density are exact inside it.
     normals : also render the camera-space normal map (one more 3-channel read per sample, equal to 6 density
-        reads; see the module docstring).
-        The other outputs, and the random draws, are the same as with ``normals=False``.
+        reads; see the module docstring). The random draws and the other outputs are those of ``normals=False``
+        (bit for bit on the ``skip_empty`` path; to float rounding, ~1e-7, on the dense one).
     normal_background : the normal map's background, as ``background`` (default None = white); "random" is
         drawn after the jitter.
 
