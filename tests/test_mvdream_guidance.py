@@ -11,7 +11,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from artdeco_lite.cameras import canonical_views
-from artdeco_lite.losses import sds_loss_x0
+from artdeco_lite.losses import SDSConfig, sds_loss_x0
 from artdeco_lite.adapters.mvdream_guidance import MVDreamGuidance
 
 
@@ -113,7 +113,7 @@ def test_predict_noise_validates_inputs():
 def test_sds_x0_loss_runs_through_the_adapter():
     g = MVDreamGuidance(FakeMVDream()).eval().requires_grad_(False)
     rgb = torch.rand(4, 3, 64, 64, requires_grad=True)
-    out = sds_loss_x0(g, rgb, g.encode_prompt(["a wooden chair"]), _group(), guidance_scale=50.0,
+    out = sds_loss_x0(g, rgb, g.encode_prompt(["a wooden chair"]), _group(), SDSConfig(guidance_scale=50.0), (0.02, 0.98),
                       generator=torch.Generator().manual_seed(0))
     out.loss.backward()
     assert out.grad.shape == (4, 4, 32, 32) and rgb.grad.shape == rgb.shape and torch.isfinite(rgb.grad).all()
