@@ -247,6 +247,44 @@ def cameras_plotter(cameras, voxels=None, plotter: pv.Plotter | None = None, fru
     return p
 
 
+class _Diagram:
+    """Box-and-arrow drawing helpers on one matplotlib Axes (used by :func:`pipeline_figure`)."""
+
+    colours = {"data": "#e8e8e8", "net": "#cfe2ff", "fixed": "#fde2c4", "prior": "#f8d0d0", "loss": "#d4f0d4"}
+    toy, blue, fs = "#7b2fa8", "tab:blue", 8  # the toy preset's colour; the backward pass; the font size (>= 8 pt)
+
+    def __init__(self, ax):
+        self.ax = ax
+
+    def box(self, x, y, text, kind, w=1.7, h=0.72, ls="-", ec="0.3"):
+        """A rounded box centred at (x, y); returns (x, y, w, h) for :meth:`arrow`."""
+        from matplotlib.patches import FancyBboxPatch
+
+        self.ax.add_patch(FancyBboxPatch((x - w / 2, y - h / 2), w, h, boxstyle="round,pad=0.04",
+                                         fc=self.colours[kind], ec=ec, lw=1.2 if ls != "-" else 1, ls=ls))
+        self.ax.text(x, y, text, ha="center", va="center", fontsize=self.fs)
+        return x, y, w, h
+
+    def arrow(self, a, b, text=None, ls="-", rad=0.0, dy=0.12, colour="0.2", horizontal=None, dx=0.0):
+        """An arrow from box ``a`` to box ``b``, leaving each on the side facing the other (or as told)."""
+        from matplotlib.patches import FancyArrowPatch
+
+        (xa, ya, wa, ha), (xb, yb, wb, hb) = a, b
+        if horizontal if horizontal is not None else abs(xb - xa) * 0.72 >= abs(yb - ya) * 1.7:
+            p, q = (xa + np.sign(xb - xa) * wa / 2, ya), (xb - np.sign(xb - xa) * wb / 2, yb)
+        else:
+            p, q = (xa, ya + np.sign(yb - ya) * ha / 2), (xb, yb - np.sign(yb - ya) * hb / 2)
+        self.ax.add_patch(FancyArrowPatch(p, q, arrowstyle="-|>", mutation_scale=11, lw=1, ls=ls, color=colour,
+                                          connectionstyle=f"arc3,rad={rad}"))
+        if text:
+            self.ax.text((p[0] + q[0]) / 2 + dx, (p[1] + q[1]) / 2 + dy, text, ha="center", va="bottom",
+                         fontsize=self.fs, color=colour)
+
+    def note(self, x, y, text, **kw):
+        """A toy-preset departure, in purple."""
+        self.ax.text(x, y, text, ha="center", va="center", fontsize=self.fs, color=self.toy, **kw)
+
+
 def pipeline_figure(figsize=(13.5, 6.0)):
     """The ART-DECO training step as a box-and-arrow diagram (paper §3.1-3.2, Eq. (1)-(3)); returns the Figure.
 
@@ -257,94 +295,92 @@ def pipeline_figure(figsize=(13.5, 6.0)):
     coarse masks m_hat_i -> L_reg (Eq. (2)); L = L_SDS + lambda_reg L_reg (Eq. (3)); gradients flow back to the CNNs.
     Purple notes name the toy preset's other departures (configs/toy.json).
     """
+    fig, ax = plt.subplots(figsize=figsize)
+    ax.set_xlim(0, 14.95); ax.set_ylim(-0.35, 5.75); ax.axis("off")
+    d = _Diagram(ax)
+    _pipeline_arrows(d, _pipeline_nodes(d))
+    _pipeline_backward(d)
+    fig.tight_layout()
+    return fig
+
+
+def _pipeline_nodes(d: _Diagram) -> dict:
+    """The boxes and notes of :func:`pipeline_figure` -> {name: (x, y, w, h)}."""
+    # ---- the detailizer
+    v = d.box(0.95, 3.0, "coarse voxels $v$\n$k^3$, binary", "data", w=1.6)
+    vm = d.box(3.2, 5.05, "mask $v_m$: paper (§3.1) $\\uparrow\\!\\mathrm{dil}(v)$, one coarse voxel;\n"
+             "official code, default, toy: $\\mathrm{dil}^{(K)}(\\uparrow\\! v)$, one fine voxel", "fixed", w=3.3,
+             h=0.72)
+    gd = d.box(3.05, 3.45, r"$G_d$ (3D CNN)" "\n" r"softplus $\cdot\, v_m$ = $v_d$", "net")
+    ga = d.box(3.05, 2.5, r"$G_a$ (3D CNN)" "\n" r"sigmoid = $v_a$", "net")
+    d.note(5.05, 1.8, "toy: $v_d = 50\\,\\sigma(G_d + P_d + 3)\\cdot v_m$,\nposition planes $P$, coord. features,\n"
+         "solid interior, shell bias 6")
+    rend = d.box(5.75, 3.0, "renderer $\\mathbf{R}$\none group of 4\nMVDream cameras $\\mathbf{c}_i$", "fixed",
+               w=1.9, h=1.0)
+    # ---- the two SDS branches into one frozen prior
+    sds_x0 = d.box(8.2, 4.85, "paper, Eq. (1): fresh noise $\\epsilon$\n$x_t = \\alpha_t x_i + \\sigma_t \\epsilon$,\n"
+                 "$t$ ramps from $0.98$ to $U(0.02, 0.5)$", "fixed", w=2.4, h=0.95)
+    ism = d.box(8.2, 3.05, "toy preset: ISM (no fresh noise)\n$x_t$ = DDIM inversion of $x_i$ with $\\varnothing$\n"
+              "$0 \\to s = t - \\delta \\to t$;  $t \\sim U(0.02, 0.5)$", "fixed", w=2.4, h=0.95,
+              ls="--", ec=d.toy)
+    prior = d.box(10.75, 3.95, "frozen prior\n$\\epsilon_\\theta(x_t; y, \\mathbf{c}_i, t)$ with CFG\n"
+                "scale $s$: paper 50, toy 7.5", "prior", w=2.05, h=0.95)
+    l_x0 = d.box(13.3, 4.85, r"$\mathcal{L}_{SDS} = \|x_i - \mathrm{sg}(\hat x_i)\|^2$" "\n"
+               "Eq. (1) (x0-form SDS)", "loss", w=2.2)
+    l_ism = d.box(13.3, 3.05, "$\\mathcal{L}_{ISM}$ (LucidDreamer), not Eq. (1):\ngrad $= (\\sigma_t/\\alpha_t)\\,"
+                "(\\hat\\epsilon^{cfg}(x_t)$\n$- \\,\\hat\\epsilon(x_s; \\varnothing, s))$", "loss", w=2.3, h=0.95,
+                ls="--", ec=d.toy)
+    # ---- the mask loss and the total
+    coarse = d.box(5.75, 0.8, "coarse masks $\\hat m_i$ = $\\mathbf{R}$(coarse voxels\nat density 100): paper, toy;\n"
+                 "official code, default: $\\mathbf{R}(v_m)$", "fixed", w=2.45, h=0.85)
+    reg = d.box(10.75, 1.5, r"$\mathcal{L}_{reg} = \|m_i - \hat m_i\|^2$" "\n" "Eq. (2)", "loss", w=1.9)
+    d.note(10.75, 0.85, "toy: growth ($m_i > \\hat m_i$) $\\times 4$")
+    total = d.box(13.3, 1.5, r"$\mathcal{L} = \mathcal{L}_{SDS} + \lambda_{reg}\mathcal{L}_{reg}$" "\n"
+                r"Eq. (3), $\lambda_{reg}: 10^4 \to 10$", "loss", w=2.2, h=0.85)
+    d.note(13.5, 0.85, "toy: $\\mathcal{L}_{ISM}$ for $\\mathcal{L}_{SDS}$, $\\lambda_{reg} \\times 30$")
+
+    return {"v": v, "vm": vm, "gd": gd, "ga": ga, "rend": rend, "sds_x0": sds_x0, "ism": ism, "prior": prior,
+            "l_x0": l_x0, "l_ism": l_ism, "coarse": coarse, "reg": reg, "total": total}
+
+
+def _pipeline_arrows(d: _Diagram, b: dict) -> None:
+    """The forward arrows of :func:`pipeline_figure` between the boxes ``b``."""
+    from matplotlib.patches import FancyArrowPatch
+
+    v, vm, gd, ga, rend, sds_x0, ism, prior = (b[n] for n in ("v", "vm", "gd", "ga", "rend", "sds_x0", "ism", "prior"))
+    l_x0, l_ism, coarse, reg, total = (b[n] for n in ("l_x0", "l_ism", "coarse", "reg", "total"))
+    d.arrow(v, gd); d.arrow(v, ga); d.arrow(v, vm); d.arrow(vm, gd)
+    d.arrow(gd, rend, "$v_d$"); d.arrow(ga, rend, "$v_a$", dy=-0.35)
+    d.arrow(rend, sds_x0, "images $x_i$", dx=-0.45, dy=0.0, horizontal=True)
+    d.arrow(rend, ism, ls="--", colour=d.toy, horizontal=True)
+    d.arrow(sds_x0, prior, horizontal=True); d.arrow(ism, prior, ls="--", colour=d.toy, horizontal=True)
+    d.arrow(prior, l_x0, "$\\hat x_i$", horizontal=True, dy=0.0, dx=-0.22)
+    d.arrow(prior, l_ism, ls="--", colour=d.toy, horizontal=True)
+    d.arrow(rend, reg, "opacity $m_i$", dy=0.02, dx=0.4)
+    d.arrow(v, coarse, rad=0.3, horizontal=True); d.arrow(coarse, reg, r"$\hat m_i$", dy=0.02)
+    d.arrow(l_ism, total, ls="--", colour=d.toy)
+    d.ax.add_patch(FancyArrowPatch((14.4, 4.85), (14.4, 1.5), arrowstyle="-|>", mutation_scale=11, lw=1,
+                                   color="0.2", connectionstyle="arc3,rad=-0.12"))
+    d.arrow(reg, total)
+
+
+def _pipeline_backward(d: _Diagram) -> None:
+    """The backward pass, the detailizer frame, the legend and the title of :func:`pipeline_figure`."""
     from matplotlib.lines import Line2D
     from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 
-    fig, ax = plt.subplots(figsize=figsize)
-    ax.set_xlim(0, 14.95); ax.set_ylim(-0.35, 5.75); ax.axis("off")
-    colours = {"data": "#e8e8e8", "net": "#cfe2ff", "fixed": "#fde2c4", "prior": "#f8d0d0", "loss": "#d4f0d4"}
-    toy, blue, fs = "#7b2fa8", "tab:blue", 8  # the toy preset's colour; the backward pass; the font size (>= 8 pt)
-
-    def box(x, y, text, kind, w=1.7, h=0.72, ls="-", ec="0.3"):
-        ax.add_patch(FancyBboxPatch((x - w / 2, y - h / 2), w, h, boxstyle="round,pad=0.04", fc=colours[kind],
-                                    ec=ec, lw=1.2 if ls != "-" else 1, ls=ls))
-        ax.text(x, y, text, ha="center", va="center", fontsize=fs)
-        return x, y, w, h
-
-    def arrow(a, b, text=None, ls="-", rad=0.0, dy=0.12, colour="0.2", horizontal=None, dx=0.0):
-        (xa, ya, wa, ha), (xb, yb, wb, hb) = a, b
-        # leave a box on the side facing the other box (or as told)
-        if horizontal if horizontal is not None else abs(xb - xa) * 0.72 >= abs(yb - ya) * 1.7:
-            p, q = (xa + np.sign(xb - xa) * wa / 2, ya), (xb - np.sign(xb - xa) * wb / 2, yb)
-        else:
-            p, q = (xa, ya + np.sign(yb - ya) * ha / 2), (xb, yb - np.sign(yb - ya) * hb / 2)
-        ax.add_patch(FancyArrowPatch(p, q, arrowstyle="-|>", mutation_scale=11, lw=1, ls=ls, color=colour,
-                                     connectionstyle=f"arc3,rad={rad}"))
-        if text:
-            ax.text((p[0] + q[0]) / 2 + dx, (p[1] + q[1]) / 2 + dy, text, ha="center", va="bottom", fontsize=fs,
-                    color=colour)
-
-    def note(x, y, text, **kw):  # a toy-preset departure, in purple
-        ax.text(x, y, text, ha="center", va="center", fontsize=fs, color=toy, **kw)
-
-    # ---- the detailizer
-    v = box(0.95, 3.0, "coarse voxels $v$\n$k^3$, binary", "data", w=1.6)
-    vm = box(3.2, 5.05, "mask $v_m$: paper (§3.1) $\\uparrow\\!\\mathrm{dil}(v)$, one coarse voxel;\n"
-             "official code, default, toy: $\\mathrm{dil}^{(K)}(\\uparrow\\! v)$, one fine voxel", "fixed", w=3.3,
-             h=0.72)
-    gd = box(3.05, 3.45, r"$G_d$ (3D CNN)" "\n" r"softplus $\cdot\, v_m$ = $v_d$", "net")
-    ga = box(3.05, 2.5, r"$G_a$ (3D CNN)" "\n" r"sigmoid = $v_a$", "net")
-    note(5.05, 1.8, "toy: $v_d = 50\\,\\sigma(G_d + P_d + 3)\\cdot v_m$,\nposition planes $P$, coord. features,\n"
-         "solid interior, shell bias 6")
-    rend = box(5.75, 3.0, "renderer $\\mathbf{R}$\none group of 4\nMVDream cameras $\\mathbf{c}_i$", "fixed",
-               w=1.9, h=1.0)
-    # ---- the two SDS branches into one frozen prior
-    sds_x0 = box(8.2, 4.85, "paper, Eq. (1): fresh noise $\\epsilon$\n$x_t = \\alpha_t x_i + \\sigma_t \\epsilon$,\n"
-                 "$t$ ramps from $0.98$ to $U(0.02, 0.5)$", "fixed", w=2.4, h=0.95)
-    ism = box(8.2, 3.05, "toy preset: ISM (no fresh noise)\n$x_t$ = DDIM inversion of $x_i$ with $\\varnothing$\n"
-              "$0 \\to s = t - \\delta \\to t$;  $t \\sim U(0.02, 0.5)$", "fixed", w=2.4, h=0.95,
-              ls="--", ec=toy)
-    prior = box(10.75, 3.95, "frozen prior\n$\\epsilon_\\theta(x_t; y, \\mathbf{c}_i, t)$ with CFG\n"
-                "scale $s$: paper 50, toy 7.5", "prior", w=2.05, h=0.95)
-    l_x0 = box(13.3, 4.85, r"$\mathcal{L}_{SDS} = \|x_i - \mathrm{sg}(\hat x_i)\|^2$" "\n"
-               "Eq. (1) (x0-form SDS)", "loss", w=2.2)
-    l_ism = box(13.3, 3.05, "$\\mathcal{L}_{ISM}$ (LucidDreamer), not Eq. (1):\ngrad $= (\\sigma_t/\\alpha_t)\\,"
-                "(\\hat\\epsilon^{cfg}(x_t)$\n$- \\,\\hat\\epsilon(x_s; \\varnothing, s))$", "loss", w=2.3, h=0.95,
-                ls="--", ec=toy)
-    # ---- the mask loss and the total
-    coarse = box(5.75, 0.8, "coarse masks $\\hat m_i$ = $\\mathbf{R}$(coarse voxels\nat density 100): paper, toy;\n"
-                 "official code, default: $\\mathbf{R}(v_m)$", "fixed", w=2.45, h=0.85)
-    reg = box(10.75, 1.5, r"$\mathcal{L}_{reg} = \|m_i - \hat m_i\|^2$" "\n" "Eq. (2)", "loss", w=1.9)
-    note(10.75, 0.85, "toy: growth ($m_i > \\hat m_i$) $\\times 4$")
-    total = box(13.3, 1.5, r"$\mathcal{L} = \mathcal{L}_{SDS} + \lambda_{reg}\mathcal{L}_{reg}$" "\n"
-                r"Eq. (3), $\lambda_{reg}: 10^4 \to 10$", "loss", w=2.2, h=0.85)
-    note(13.5, 0.85, "toy: $\\mathcal{L}_{ISM}$ for $\\mathcal{L}_{SDS}$, $\\lambda_{reg} \\times 30$")
-
-    arrow(v, gd); arrow(v, ga); arrow(v, vm); arrow(vm, gd)
-    arrow(gd, rend, "$v_d$"); arrow(ga, rend, "$v_a$", dy=-0.35)
-    arrow(rend, sds_x0, "images $x_i$", dx=-0.45, dy=0.0, horizontal=True)
-    arrow(rend, ism, ls="--", colour=toy, horizontal=True)
-    arrow(sds_x0, prior, horizontal=True); arrow(ism, prior, ls="--", colour=toy, horizontal=True)
-    arrow(prior, l_x0, "$\\hat x_i$", horizontal=True, dy=0.0, dx=-0.22)
-    arrow(prior, l_ism, ls="--", colour=toy, horizontal=True)
-    arrow(rend, reg, "opacity $m_i$", dy=0.02, dx=0.4)
-    arrow(v, coarse, rad=0.3, horizontal=True); arrow(coarse, reg, r"$\hat m_i$", dy=0.02)
-    arrow(l_ism, total, ls="--", colour=toy)
-    ax.add_patch(FancyArrowPatch((14.4, 4.85), (14.4, 1.5), arrowstyle="-|>", mutation_scale=11, lw=1,
-                                 color="0.2", connectionstyle="arc3,rad=-0.12"))
-    arrow(reg, total)
     # ---- the backward pass
-    ax.plot([12.45, 12.45, 3.75], [1.07, -0.05, -0.05], ls="--", lw=1, color=blue)  # back to the CNNs
-    ax.add_patch(FancyArrowPatch((3.75, -0.05), (3.75, 2.05), arrowstyle="-|>", mutation_scale=11, lw=1, ls="--",
-                                 color=blue))
-    ax.text(9.3, 0.02, "backprop through $\\mathbf{R}$ into $G_d$, $G_a$ only (prior frozen; targets and $\\hat m_i$ "
-            "detached); optimiser step", ha="center", va="bottom", fontsize=fs, color=blue)
-    ax.add_patch(FancyBboxPatch((2.05, 2.1), 2.0, 1.8, boxstyle="round,pad=0.05", fc="none", ec=blue, lw=0.8,
-                                ls=":"))
-    ax.text(3.05, 4.02, "the detailizer (trained)", ha="center", va="bottom", fontsize=fs, color=blue)
-    ax.legend(handles=[Line2D([], [], color="0.2", label="the paper's method (package defaults)"),
-                       Line2D([], [], color=toy, ls="--", label="toy preset (configs/toy.json): ISM, notes in purple")],
-              loc="upper center", bbox_to_anchor=(0.5, 1.0), ncol=2, fontsize=fs, frameon=False)
-    ax.set_title("ART-DECO training: one step (paper §3.1-3.2) and the toy preset's departures", fontsize=10, pad=16)
-    fig.tight_layout()
-    return fig
+    d.ax.plot([12.45, 12.45, 3.75], [1.07, -0.05, -0.05], ls="--", lw=1, color=d.blue)  # back to the CNNs
+    d.ax.add_patch(FancyArrowPatch((3.75, -0.05), (3.75, 2.05), arrowstyle="-|>", mutation_scale=11, lw=1,
+                                   ls="--", color=d.blue))
+    d.ax.text(9.3, 0.02, "backprop through $\\mathbf{R}$ into $G_d$, $G_a$ only (prior frozen; targets and "
+              "$\\hat m_i$ detached); optimiser step", ha="center", va="bottom", fontsize=d.fs, color=d.blue)
+    d.ax.add_patch(FancyBboxPatch((2.05, 2.1), 2.0, 1.8, boxstyle="round,pad=0.05", fc="none", ec=d.blue,
+                                     lw=0.8, ls=":"))
+    d.ax.text(3.05, 4.02, "the detailizer (trained)", ha="center", va="bottom", fontsize=d.fs, color=d.blue)
+    d.ax.legend(handles=[Line2D([], [], color="0.2", label="the paper's method (package defaults)"),
+                         Line2D([], [], color=d.toy, ls="--",
+                                label="toy preset (configs/toy.json): ISM, notes in purple")],
+                loc="upper center", bbox_to_anchor=(0.5, 1.0), ncol=2, fontsize=d.fs, frameon=False)
+    d.ax.set_title("ART-DECO training: one step (paper §3.1-3.2) and the toy preset's departures", fontsize=10,
+                   pad=16)
