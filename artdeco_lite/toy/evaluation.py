@@ -13,13 +13,15 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ..metrics import (carved_fraction, speckle_energy, structure_scores, surface_detail, texture_energy,
-                       texture_period, view_consistency)
+from ..metrics import (carved_fraction, colour_fidelity, histogram_overlap, normal_deviation_histogram,
+                       speckle_energy, structure_scores, surface_colours, surface_detail, surface_normals,
+                       texture_energy, texture_period, view_consistency)
 from .judge import style_score  # the toy judge's CLIP-score analogue (its one home: toy/judge.py)
 
 __all__ = ["test_shapes", "render_views", "render_coarse", "judge_missing", "evaluate_detailizer", "format_table",
            "summarize", "TABLE_LEGEND", "SUMMARY_COLUMNS", "detail_figures", "truth_figures", "relative_detail",
-           "DETAIL_KEYS", "TRUTH_SEEDS", "carving_visibility"]
+           "DETAIL_KEYS", "TRUTH_SEEDS", "carving_visibility", "render_eval", "render_uncarved", "truth_renders", "FIDELITY_KEYS",
+           "fidelity_figures"]
 
 TRUTH_SEEDS = (0, 1)  # texture phases of the toy world's truth the detail figures are relative to (mean figures)
 
@@ -50,6 +52,19 @@ def test_shapes(category: str, n: int, k: int = 16, split: str = "test", *,
 
 
 # --------------------------------------------------------------------------- rendering
+def render_eval(density, albedo, size: int = 64, n_samples: int = 96):
+    """The 4 canonical eval views of a (K, K, K) density and (K, K, K, 3) albedo with the camera-space normal map:
+    a RenderOutput with rgb (4, 3, size, size) on white and opacity (4, 1, size, size) clamped to [0, 1], normal
+    (4, 3, size, size) on white (rgb and opacity bit for bit those of :func:`render_views`)."""
+    from ..cameras import canonical_views
+    from ..render import render
+
+    with torch.no_grad():
+        out = render(density, albedo, canonical_views(), size, size, n_samples=n_samples, normals=True)
+    out.rgb, out.opacity = out.rgb.clamp(0, 1), out.opacity.clamp(0, 1)
+    return out
+
+
 def render_views(density, albedo, size: int = 64, n_samples: int = 96, with_opacity: bool = False):
     """The 4 canonical eval views (azimuth 0/90/180/270, elevation 15) -> rgb (4, 3, size, size) in [0, 1] on
     white; with ``with_opacity`` the pair (rgb, opacity (4, 1, size, size))."""
@@ -102,19 +117,62 @@ def detail_figures(density, coarse, views: torch.Tensor, opacity: torch.Tensor) 
             **view_consistency(views, opacity)}
 
 
-def truth_figures(style: str, coarse, seeds=TRUTH_SEEDS, image_size: int = 64, n_samples: int = 96) -> dict:
-    """:func:`detail_figures` of the toy world's truth ``apply_style(style, coarse, seed=s)`` (64^3 for k = 16),
-    rendered like the detailizer's output (:func:`render_views`), averaged over ``seeds``: one texture phase
-    alone can move a shape's figures by 2-4x (a surface that misses the dot lattice has no dots)."""
+def truth_renders(style: str, coarse, seeds=TRUTH_SEEDS, image_size: int = 64, n_samples: int = 96) -> list:
+    """The toy world's truth ``apply_style(style, coarse, seed=s)`` (64^3 for k = 16) for each of ``seeds``, as
+    (density (K, K, K), :func:`render_eval` output) pairs: rendered like the detailizer's output."""
     from .styles import apply_style
 
     v = np.asarray(coarse, bool)
-    figs = []
+    pairs = []
     for seed in seeds:
         density, albedo = apply_style(style, v, seed=int(seed))
-        figs.append(detail_figures(density, v, *render_views(density, albedo, image_size, n_samples, with_opacity=True)))
+        pairs.append((density, render_eval(density, albedo, image_size, n_samples)))
+    return pairs
+
+
+def truth_figures(style: str, coarse, seeds=TRUTH_SEEDS, image_size: int = 64, n_samples: int = 96,
+                  renders: list | None = None) -> dict:
+    """:func:`detail_figures` of the toy world's truth (:func:`truth_renders`, or the given ``renders`` of it),
+    averaged over ``seeds``: one texture phase alone can move a shape's figures by 2-4x (a surface that misses
+    the dot lattice has no dots)."""
+    v = np.asarray(coarse, bool)
+    renders = truth_renders(style, v, seeds, image_size, n_samples) if renders is None else renders
+    figs = [detail_figures(density, v, out.rgb, out.opacity) for density, out in renders]
     return {k: float(np.nanmean([f[k] for f in figs])) if np.isfinite([f[k] for f in figs]).any() else math.nan
             for k in figs[0]}
+
+
+FIDELITY_KEYS = ("fidelity", "covered", "geometry")  # fidelity_figures' keys (evaluate_detailizer's columns)
+
+
+def render_uncarved(coarse, image_size: int = 64, n_samples: int = 96):
+    """:func:`render_eval` of the uncarved coarse shape: up(v) at the truth's density (grey albedo), the reference
+    surface of the geometry figure. coarse (k, k, k) bool -> RenderOutput."""
+    from ..voxels import upsample_nearest
+    from .styles import DENSITY
+
+    up = upsample_nearest(np.asarray(coarse, bool), 4).astype(np.float32) * np.float32(DENSITY)
+    return render_eval(up, np.full(up.shape + (3,), 0.5, np.float32), image_size, n_samples)
+
+
+def fidelity_figures(out, truths: list, uncarved) -> dict:
+    """Fidelity of an output's :func:`render_eval` views ``out`` to the truth's (``truths``: RenderOutputs of the
+    same cameras, e.g. the seeds of :func:`truth_renders`), figures colour noise cannot meet
+    (:mod:`artdeco_lite.metrics`):
+
+    * fidelity = colour precision: share of the output's surface pixels within 0.12 RGB of some pixel of the truth
+      renders (all seeds pooled), the surface colour un-composited from the white background;
+    * covered = colour recall: share of the truth's surface pixels (all seeds) within 0.12 of some output pixel;
+    * geometry = overlap of the output's normal-deviation histogram against the uncarved coarse shape
+      (``uncarved``: :func:`render_uncarved`) with the truth's (mean over seeds).
+    """
+    col = [surface_colours(r.rgb, r.opacity) for r in truths]
+    o_rgb, o_mask = surface_colours(out.rgb, out.opacity)
+    fidelity, covered = colour_fidelity(o_rgb, o_mask, torch.cat([c for c, _ in col]), torch.cat([m for _, m in col]))
+    ref = surface_normals(uncarved.normal, uncarved.opacity)
+    hist = lambda r: normal_deviation_histogram(*surface_normals(r.normal, r.opacity), *ref)  # noqa: E731
+    truth_hist = torch.stack([hist(r) for r in truths]).mean(0)
+    return {"fidelity": fidelity, "covered": covered, "geometry": histogram_overlap(hist(out), truth_hist)}
 
 
 def carving_visibility(style: str, coarse, seed: int = 0, size: int = 32, threshold: float = 0.1) -> dict:
@@ -187,7 +245,8 @@ def evaluate_detailizer(det, shapes, prompt: str, image_size: int = 64, n_sample
 
     Returns one dict per shape: label, strict_iou, loose_iou, style (toy judge; nan without it), ms (wall
     time of ``det.detailize``), with ``detail`` (and a prompt) the :data:`DETAIL_KEYS` ratios to the toy
-    world's truth for the same coarse shape (:func:`relative_detail`; nan without a prompt) plus the
+    world's truth for the same coarse shape (:func:`relative_detail`; nan without a prompt), the
+    :data:`FIDELITY_KEYS` (:func:`fidelity_figures`; nan without a prompt) plus the
     absolute figures of output and truth under "figures" / "truth", and with ``keep`` also coarse, density,
     albedo and views (4, 3, H, W).
     """
@@ -205,13 +264,16 @@ def evaluate_detailizer(det, shapes, prompt: str, image_size: int = 64, n_sample
         ms = (time.perf_counter() - t0) * 1e3
         s = structure_scores(density, v)
         row = {"label": label, "strict_iou": s.strict_iou, "loose_iou": s.loose_iou, "ms": ms, "style": math.nan,
-               **dict.fromkeys(DETAIL_KEYS, math.nan)}
+               **dict.fromkeys(DETAIL_KEYS + FIDELITY_KEYS, math.nan)}
         if judge_ok or keep or style_name:
-            views, opacity = render_views(density, albedo, image_size, n_samples, with_opacity=True)
+            out = render_eval(density, albedo, image_size, n_samples)
+            views, opacity = out.rgb, out.opacity
             if style_name:
+                truths = truth_renders(style_name, v, image_size=image_size, n_samples=n_samples)
                 row["figures"] = detail_figures(density, v, views, opacity)
-                row["truth"] = truth_figures(style_name, v, image_size=image_size, n_samples=n_samples)
+                row["truth"] = truth_figures(style_name, v, renders=truths)
                 row.update(relative_detail(row["figures"], row["truth"]))
+                row.update(fidelity_figures(out, [r for _, r in truths], render_uncarved(v, image_size, n_samples)))
             if judge_ok:
                 row["style"] = style_score(views, prompt)  # toy CLIP-score analogue, in [0, 100]
             if keep:
@@ -243,19 +305,25 @@ TABLE_LEGEND = ("Strict-IoU = |v & v'| / |v | v'|, Loose-IoU = |v & v'| / |v|  (
                 "texture / scale / carved / detail = output / toy-world truth for the same coarse shape (1 = as the "
                 "truth): high-passed luminance energy at 32 px, dominant texture period (> 1 coarser), carved "
                 "fraction of up(v), surface-to-volume excess; n/a where the truth has none\n"
+                "fidelity / covered = share of the output's surface pixels within 0.12 RGB of a truth pixel (in the "
+                "style's palette) / of the truth's pixels within 0.12 of an output pixel (1 = as the truth; a flat or "
+                "noisy colour scores low on one of them); geometry = overlap of the output's and the truth's "
+                "distributions of normal-map angle to the uncarved coarse shape (1 = carved as the truth; colour "
+                "cannot move it)\n"
                 "ms/shape = one detailization (k^3 -> (4k)^3) on this machine")
 
 SUMMARY_COLUMNS = [("detailizer", "detailizer", ""), ("prompt", "prompt", ""), ("n", "shapes", "d"),
                    ("strict_iou", "Strict-IoU", ".3f"), ("loose_iou", "Loose-IoU", ".3f"),
                    ("style", "style", ".1f"), ("texture", "texture", ".2f"), ("scale", "scale", ".2f"),
-                   ("carved", "carved", ".2f"), ("detail", "detail", ".2f"), ("ms", "ms/shape", ".1f")]
+                   ("carved", "carved", ".2f"), ("detail", "detail", ".2f"), ("fidelity", "fidelity", ".2f"),
+                   ("covered", "covered", ".2f"), ("geometry", "geometry", ".2f"), ("ms", "ms/shape", ".1f")]
 
 
 def summarize(name: str, prompt: str, rows: list[dict]) -> dict:
     """Means over shapes of one detailizer's rows (for :data:`SUMMARY_COLUMNS`); the detail ratios ignore
     shapes where they are nan (nan if all are)."""
     mean = {k: float(np.mean([r[k] for r in rows])) for k in ("strict_iou", "loose_iou", "style", "ms")}
-    for k in DETAIL_KEYS:
+    for k in DETAIL_KEYS + FIDELITY_KEYS:
         vals = [r.get(k, math.nan) for r in rows]
         mean[k] = float(np.nanmean(vals)) if np.isfinite(vals).any() else math.nan
     return {"detailizer": name, "prompt": prompt or "-", "n": len(rows), **mean}
