@@ -102,6 +102,12 @@ def check_grid_size(shape, name: str = "voxels", max_k: int | None = MAX_K) -> N
                          f"large for a CPU): use k <= {max_k} (e.g. artdeco_lite.voxels.downsample_max)")
 
 
+# .npy header readers by format version. Version 3.0 differs from 2.0 only in encoding the header as utf-8 rather
+# than latin-1, which gives the same dict for every numeric dtype, so 2.0's reader reads its shape.
+_HEADER_READERS = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0,
+                   (3, 0): np.lib.format.read_array_header_2_0}
+
+
 def load_voxels(path, max_k: int | None = MAX_K) -> np.ndarray:
     """Read a (k, k, k) 0/1 or bool grid from a ``.npy`` file (no pickles) and validate it -> bool (k, k, k).
 
@@ -119,11 +125,11 @@ def load_voxels(path, max_k: int | None = MAX_K) -> np.ndarray:
                 raise ValueError(f"{path} holds several arrays (.npz); save one (k, k, k) grid with np.save")
             f.seek(0)
             version = np.lib.format.read_magic(f)
-            read_header = {(1, 0): np.lib.format.read_array_header_1_0,
-                           (2, 0): np.lib.format.read_array_header_2_0}.get(version)
-            shape = read_header(f)[0] if read_header is not None else None  # header only: no data read yet
-        if shape is not None:
-            check_grid_size(shape, str(path), max_k)
+            read_header = _HEADER_READERS.get(version)
+            if read_header is None:
+                raise ValueError(f"unsupported .npy format version {version[0]}.{version[1]}")
+            shape = read_header(f)[0]  # header only: no data read yet
+        check_grid_size(shape, str(path), max_k)
         a = np.load(path, allow_pickle=False)
     except ValueError as e:
         if str(e).startswith(str(path)):
@@ -131,7 +137,6 @@ def load_voxels(path, max_k: int | None = MAX_K) -> np.ndarray:
         raise ValueError(f"{path} is not a readable .npy array ({type(e).__name__}: {e})") from None
     except Exception as e:  # pickled object arrays, corrupt headers, truncated data, ...
         raise ValueError(f"{path} is not a readable .npy array ({type(e).__name__}: {e})") from None
-    check_grid_size(a.shape, str(path), max_k)  # a header version read_header does not know
     return validate_voxels(a, name=str(path))
 
 

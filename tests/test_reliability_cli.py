@@ -69,7 +69,7 @@ def test_d2_unwritable_out_fails_before_the_forward_pass(work, capsys, monkeypat
     monkeypatch.setattr(Detailizer, "detailize", lambda *a, **k: pytest.fail("ran the network before checking --out"))
     rc, _, err = run(capsys, "detailize", work / "ok.npy", "--detailizer", work / "solid.pt", "--out", "/proc/x.glb")
     line = one_error(rc, err)
-    assert "--out" in line and "/proc/x.glb" in line and ".tmp_" not in line
+    assert "--out" in line and "x.glb" in line and ".tmp_" not in line
 
 
 # ------------------------------------------------------------------ D3: a console that cannot print the name

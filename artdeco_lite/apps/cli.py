@@ -32,8 +32,20 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+MAX_LINE = 300  # characters of an error / warning message: a 1 MB prompt must not echo back as a 1 MB line
+
+
 def _one_line(msg: object) -> str:
-    return " ".join(str(msg).split())
+    """A message as one line (newlines and runs of blanks -> one space), cut to :data:`MAX_LINE` with "..."."""
+    text = " ".join(str(msg).split())
+    return text if len(text) <= MAX_LINE else text[:MAX_LINE - 3] + "..."
+
+
+def _shown(value: object) -> str:
+    """A metadata value as printable text: control characters (newlines, ANSI escapes) written as escapes, so a
+    checkpoint cannot forge output lines or colour the terminal."""
+    text = str(value)
+    return text if text.isprintable() else text.encode("unicode_escape").decode("ascii")
 
 
 # --------------------------------------------------------------------------- commands
@@ -44,13 +56,14 @@ def cmd_list(args) -> int:
     if not names:
         print(f"no detailizer shipped in {CHECKPOINT_DIR} (train one: python -m artdeco_lite train --prompt ...)")
     for n in names:
-        try:
+        try:  # formatting inside: odd metadata (a number, a dict) is one more unreadable file
             meta = detailizer_info(n)
-        except ValueError as e:  # one unreadable file must not hide the others: say so and go on
-            print(f"warning: skipped {n}: {_one_line(e)}", file=sys.stderr)
+            line = (f"{_shown(n):24s} category={_shown(meta.get('category', '?')):9s} "
+                    f"steps={_shown(meta.get('steps', '?'))}  prompt={_shown(repr(meta.get('prompt', '?')))}")
+        except (ValueError, TypeError) as e:  # one unreadable file must not hide the others: say so and go on
+            print(f"warning: skipped {_shown(n)}: {_one_line(e)}", file=sys.stderr)
             continue
-        print(f"{n:24s} category={meta.get('category', '?'):9s} steps={meta.get('steps', '?')}  "
-              f"prompt={meta.get('prompt', '?')!r}")
+        print(line)
     return 0
 
 
@@ -63,10 +76,12 @@ def cmd_info(args) -> int:
 
 def cmd_detailize(args) -> int:
     from ..api import load_detailizer
+    from ..checkpointing import check_writable_file
     from ..export import check_mesh_suffix, export_mesh
     from ..voxels import load_voxels
 
-    check_mesh_suffix(args.out)  # before any work: a bad suffix must not cost a forward pass
+    check_mesh_suffix(args.out)  # before any work: a bad suffix or an unwritable --out must not cost a forward pass
+    check_writable_file(args.out, what="--out mesh")
     v = load_voxels(args.input, max_k=MAX_K)  # the size is checked from the header, before the data is read
     k = v.shape[0]
     det = load_detailizer(args.detailizer)
@@ -269,8 +284,17 @@ class _StreamHandler(logging.StreamHandler):
         super().emit(record)
 
 
+def _printable_streams() -> None:
+    """Let stdout / stderr write any text: a character the console's encoding lacks (a file name with a tick
+    under ``PYTHONIOENCODING=ascii``) is written as a backslash escape instead of failing after the work is done."""
+    for stream in (sys.stdout, sys.stderr):
+        if hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
+
+
 def main(argv=None) -> int:
     """Entry point; returns the exit code (0 ok, 2 bad input)."""
+    _printable_streams()
     _show_library_logs()
     try:
         args = build_parser().parse_args(argv)
