@@ -10,9 +10,11 @@ reductions on a CPU depend on how work is split over threads).
 """
 from __future__ import annotations
 
+import errno
 import os
 import random
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +22,7 @@ import torch
 
 __all__ = ["capture_rng_state", "restore_rng_state", "atomic_write", "atomic_write_text", "atomic_savez",
            "atomic_torch_save", "remove_stale_temporaries", "check_writable_dir", "check_writable_file", "training_state",
-           "load_checkpoint", "check_resumable"]
+           "load_checkpoint", "check_resumable", "torch_load", "check_state_shapes", "RunLock"]
 
 
 def capture_rng_state(generator: torch.Generator) -> dict:
@@ -98,29 +100,41 @@ def _fsync(path, directory: bool = False) -> None:
         os.close(fd)
 
 
+def _mode_for(path: Path) -> int:
+    """The permissions a write of ``path`` gives: an existing file's own, else 0666 minus the umask."""
+    try:
+        return path.stat().st_mode & 0o7777
+    except OSError:
+        return 0o666 & ~_umask()
+
+
 def atomic_write(path, write) -> Path:
     """Write a file atomically: ``write(tmp)`` fills a temporary file in ``path``'s folder, then ``os.replace``.
 
     A reader never sees a partial file, and on any error the temporary file is removed. The data is fsync'ed
     before the rename and the folder after it, so a power cut leaves the old file or the new one, never an
     empty one. Leftovers of writers that were killed outright are removed (:func:`remove_stale_temporaries`).
-    The file gets the usual permissions (0666 minus the umask), not mkstemp's 0600.
+    A new file gets the usual permissions (0666 minus the umask), not mkstemp's 0600; a replaced file keeps its
+    own. An OSError names ``path`` (never the temporary file).
     """
     path = Path(path)
     if path.is_dir():
         raise IsADirectoryError(f"cannot write {path}: it is a folder")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(path.parent)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{_TMP_PREFIX}{os.getpid()}_", suffix=path.suffix)
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(path.parent)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{_TMP_PREFIX}{os.getpid()}_", suffix=path.suffix)
+        os.close(fd)
         write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, _mode_for(path))
         _fsync(tmp)
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+    except BaseException as e:
+        if tmp is not None and os.path.exists(tmp):
             os.remove(tmp)
+        if isinstance(e, OSError):
+            raise OSError(e.errno or errno.EIO, e.strerror or str(e), str(path)) from None
         raise
     _fsync(path.parent, directory=True)
     return path
@@ -183,8 +197,39 @@ def atomic_savez(path, **arrays) -> Path:
 
 
 def atomic_torch_save(payload: dict, path) -> Path:
-    """``torch.save(payload, path)`` via :func:`atomic_write` (temporary file in the same folder + ``os.replace``)."""
-    return atomic_write(path, lambda tmp: torch.save(payload, tmp))
+    """``torch.save(payload, path)`` via :func:`atomic_write` (temporary file in the same folder + ``os.replace``).
+
+    torch's zip writer reports a failed write (a full disk) as a RuntimeError; it is raised as an OSError naming
+    ``path``, like any other failed write."""
+    def write(tmp):
+        try:
+            torch.save(payload, tmp)
+        except RuntimeError as e:
+            raise OSError(errno.EIO, f"torch.save failed, is the disk full? ({e})") from None
+
+    return atomic_write(path, write)
+
+
+def torch_load(path, map_location="cpu"):
+    """``torch.load(path, weights_only=True)`` (no pickled code runs) without torch's UserWarnings (e.g. "Detected
+    pickle protocol 4"): a caller reports a bad file in its own one line."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.load(os.fspath(path), map_location=map_location, weights_only=True)
+
+
+def check_state_shapes(expected: dict, state_dict, path) -> None:
+    """Raise a ValueError naming ``path`` unless ``state_dict`` holds exactly the tensors of ``expected`` (a model's
+    ``state_dict()``, e.g. built on the meta device), with the same shapes. Call it before building the real
+    model: a file's config must not make it larger than the weights the file holds."""
+    if not isinstance(state_dict, dict):
+        raise ValueError(f"{path}: its state_dict is a {type(state_dict).__name__}, not a dict of tensors")
+    missing, extra = sorted(set(expected) - set(state_dict)), sorted(set(state_dict) - set(expected))
+    wrong = [f"{k} {tuple(getattr(state_dict[k], 'shape', ()))} (config: {tuple(v.shape)})"
+             for k, v in expected.items() if k in state_dict and getattr(state_dict[k], "shape", None) != v.shape]
+    if missing or extra or wrong:
+        raise ValueError(f"{path}: the weights do not match its config (missing {missing[:3]}, unexpected "
+                         f"{extra[:3]}, shapes {wrong[:3]})")
 
 
 def load_checkpoint(path, required=("model", "optimizer", "step", "rng", "history", "config")) -> dict:
@@ -192,7 +237,10 @@ def load_checkpoint(path, required=("model", "optimizer", "step", "rng", "histor
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}; nothing to resume (train without resume=True first)")
-    payload = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        payload = torch_load(path)
+    except Exception as e:  # truncated, empty, foreign or hostile file: RuntimeError, UnpicklingError, EOFError, ...
+        raise ValueError(f"{path} is not a readable training checkpoint ({type(e).__name__}: {e})") from None
     missing = [k for k in required if not (isinstance(payload, dict) and k in payload)]
     if missing:
         raise ValueError(f"{path} is not a training checkpoint (missing {missing}); "

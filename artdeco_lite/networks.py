@@ -29,7 +29,6 @@ way (fast/ never imports this module).
 from __future__ import annotations
 
 import dataclasses
-import os
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -38,7 +37,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .checkpointing import atomic_torch_save
+from .checkpointing import atomic_torch_save, check_state_shapes, torch_load
 from .config_checks import check_types, drop_retired, fail, one_of
 from .fast.fastpath import run_detailizer
 from .heads import (DENSITY_ACTIVATIONS, PLANE_AXES, axis_view, coarse_inside, compose, fourier_axis, grid_index,
@@ -341,11 +340,18 @@ class Detailizer(nn.Module):
 
     @classmethod
     def load(cls, path, map_location="cpu") -> "Detailizer":
-        """Load a file written by :meth:`save` (``torch.load(weights_only=True)``: no pickled code runs)."""
-        payload = torch.load(os.fspath(path), map_location=map_location, weights_only=True)
+        """Load a file written by :meth:`save` (``torch.load(weights_only=True)``: no pickled code runs).
+
+        The file's config is checked against its weights on a meta-device skeleton (no memory) before the model
+        is built, so a small file cannot make it allocate more than the weights it holds."""
+        payload = torch_load(path, map_location=map_location)
         if not isinstance(payload, dict) or not {"config", "state_dict"} <= payload.keys():
             raise ValueError(f"{path} is not a Detailizer checkpoint (expected keys config, state_dict, metadata)")
-        model = cls(DetailizerConfig.from_dict(payload["config"]))
+        config = DetailizerConfig.from_dict(payload["config"])
+        with torch.device("meta"):
+            skeleton = cls(config)
+        check_state_shapes(skeleton.state_dict(), payload["state_dict"], path)
+        model = cls(config)
         model.load_state_dict(payload["state_dict"])
         model.metadata = dict(payload.get("metadata", {}))
         return model

@@ -125,12 +125,12 @@ def test_d7_no_model_is_built_larger_than_the_weights(work, monkeypatch):
         built.append(self)
 
     monkeypatch.setattr(Detailizer, "__init__", record)
-    with pytest.raises(ValueError, match="not a readable Detailizer checkpoint.*width|does not match"):
+    with pytest.raises(ValueError, match="the weights do not match its config"):
         api.load_detailizer(bomb)
     real = sum(p.numel() for m in built for p in m.parameters() if not p.is_meta)
     assert real <= sum(t.numel() for t in weights.values())
     torch.save({"config": {"width": 2}, "state_dict": [], "metadata": {}}, bomb)
-    with pytest.raises(ValueError, match="not a readable Detailizer checkpoint"):
+    with pytest.raises(ValueError, match="state_dict is a list"):
         api.load_detailizer(bomb)
     good = api.load_detailizer(work / "solid.pt")  # a real checkpoint still loads, on the CPU, with its weights
     assert not any(p.is_meta for p in good.parameters()) and good.config.density_bias == 40.0
@@ -150,9 +150,9 @@ def test_d13_a_failing_torch_save_is_an_oserror_naming_the_target(tmp_path, monk
         raise RuntimeError(ENOSPC_MESSAGE)
 
     monkeypatch.setattr(torch, "save", full_disk)
-    with pytest.raises(OSError, match=f"cannot write {target}.*disk full") as e:
+    with pytest.raises(OSError, match="disk full") as e:
         checkpointing.atomic_torch_save({"a": torch.zeros(2)}, target)
-    assert ".tmp_" not in str(e.value)
+    assert str(target) in str(e.value) and ".tmp_" not in str(e.value)
     assert target.read_bytes() == before and sorted(tmp_path.iterdir()) == [target]
 
 

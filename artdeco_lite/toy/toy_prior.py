@@ -39,7 +39,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..cameras import mvdream_camera_condition
-from ..checkpointing import atomic_torch_save
+from ..checkpointing import atomic_torch_save, torch_load
 from ..diffusion import NoiseSchedule
 from ..guidance import Guidance
 from ..paths import data_path, missing_data_error
@@ -304,7 +304,7 @@ class ToyMVDiffusion(Guidance):
     @classmethod
     def load(cls, path, map_location="cpu") -> "ToyMVDiffusion":
         """Rebuild a prior written by :meth:`save` (``torch.load(weights_only=True)``: no pickled code runs)."""
-        payload = torch.load(path, map_location=map_location, weights_only=True)
+        payload = torch_load(path, map_location=map_location)  # torch's warnings kept quiet: one error line
         if not isinstance(payload, dict) or payload.get("kind") != "ToyMVDiffusion":
             raise ValueError(f"{path} is not a ToyMVDiffusion file (written by ToyMVDiffusion.save)")
         if payload.get("format") != FORMAT_VERSION:
