@@ -14,6 +14,7 @@ import errno
 import os
 import random
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
@@ -138,6 +139,60 @@ def atomic_write(path, write) -> Path:
         raise
     _fsync(path.parent, directory=True)
     return path
+
+
+class RunLock:
+    """``with RunLock(folder):`` this process alone uses ``folder`` (e.g. one training run per run folder).
+
+    The lock is the file ``folder/.lock`` holding the owner's pid, created with ``O_CREAT | O_EXCL`` (creates
+    ``folder``). A lock whose process no longer exists (killed with SIGKILL, a power cut), or that has held no
+    pid for :attr:`EMPTY_GRACE_S`, is stale and taken over; a live one raises FileExistsError naming its process.
+    The file is removed on exit.
+    """
+
+    NAME = ".lock"
+    EMPTY_GRACE_S = 10.0  # a lock created this instant holds no pid yet: not stale
+
+    def __init__(self, folder, what: str = "folder"):
+        self.folder, self.what = Path(folder), what
+        self.path = self.folder / self.NAME
+
+    def _owner(self) -> int | None:
+        try:
+            text = self.path.read_text().strip()
+        except OSError:
+            return None
+        return int(text) if text.isdigit() else None
+
+    def _stale(self, owner: int | None) -> bool:
+        if owner is not None:
+            return not _pid_alive(owner)
+        try:
+            return time.time() - self.path.stat().st_mtime > self.EMPTY_GRACE_S
+        except OSError:  # gone meanwhile
+            return True
+
+    def __enter__(self) -> "RunLock":
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for _attempt in range(2):  # the second after removing a stale lock
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                owner = self._owner()
+                if not self._stale(owner):
+                    who = owner if owner is not None else "(starting)"
+                    raise FileExistsError(f"the {self.what} {self.folder} is in use by process {who} (its lock "
+                                          f"{self.path}); wait for it to finish or use another folder") from None
+                self.path.unlink(missing_ok=True)  # stale: its process is gone
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{os.getpid()}\n")
+            return self
+        raise FileExistsError(f"cannot lock the {self.what} {self.folder}: {self.path} keeps reappearing")
+
+    def __exit__(self, *exc) -> None:
+        if self._owner() == os.getpid():
+            self.path.unlink(missing_ok=True)
 
 
 def check_writable_dir(folder, what: str = "folder") -> Path:

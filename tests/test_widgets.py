@@ -166,3 +166,20 @@ def test_editor_times_at_k16_and_k32(tmp_path, capsys):
     with capsys.disabled():
         print("\neditor detailization times: " + ", ".join(
             f"k={t['k']}: {t['seconds']:.2f} s ({t['path']})" for t in ed.timings) + f" [{ed.detailizer_dd.value}]")
+
+
+def test_d14_an_unreadable_checkpoint_in_the_dropdown_shows_an_error_and_goes_back(tmp_path, monkeypatch):
+    """Issue 30 D14: choosing a corrupt checkpoint reports it in ``status`` (not the browser console), and the
+    dropdown and the detailizer stay as they were."""
+    from artdeco_lite import api
+
+    torch.manual_seed(0)
+    Detailizer(width=2).save(tmp_path / "good.pt", prompt="a wooden chair", category="chair")
+    (tmp_path / "broken.pt").write_bytes((tmp_path / "good.pt").read_bytes()[:200])
+    monkeypatch.setattr(api, "CHECKPOINT_DIR", tmp_path)
+    ed = VoxelEditor(detailizer="good", out_dir=tmp_path / "out", view_size=(96, 80))
+    before, n = ed.detailizer, ed.n_detailizations
+    assert "broken" in ed.detailizer_dd.options
+    ed.detailizer_dd.value = "broken"
+    assert "not a readable Detailizer checkpoint" in ed.status.value
+    assert ed.detailizer_dd.value == "good" and ed.detailizer is before and ed.n_detailizations == n

@@ -13,6 +13,7 @@ the run folder and the error says where. Under ``torchrun`` every rank trains an
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -26,22 +27,51 @@ __all__ = ["cmd_train", "RUN_FILE"]
 
 def cmd_train(args) -> int:
     """Train (or, with ``--resume RUN_DIR``, continue) a detailizer; see the module docstring."""
-    from ..checkpointing import check_writable_dir, check_writable_file
+    from ..checkpointing import RunLock, atomic_write_text, check_writable_dir, check_writable_file
     from ..toy.toy_prior import load_toy_prior
     from ..train_config import TrainConfig
 
     run_dir, cfg, out, prior = (_resumed_run if args.resume else _new_run)(args, TrainConfig)
+    _check_bounds(cfg)
     check_writable_file(out, what="--out checkpoint")  # before minutes of training, not after
     check_writable_dir(run_dir, what="run folder")
     guidance = load_toy_prior(prior)  # FileNotFoundError / ValueError (exit 2) if it is missing or unreadable
+    shapes = _preflight(cfg, guidance)  # every check before the run folder is touched (nothing lost, nothing left)
     main_rank = os.environ.get("RANK", "0") == "0"  # under torchrun only rank 0 writes (artdeco_lite.distributed)
-    if not args.resume:
-        _claim_run_dir(run_dir, args.overwrite, clear=main_rank)  # every rank checks: all refuse, or none
-        if main_rank:
-            from ..checkpointing import atomic_write_text
+    with RunLock(run_dir, what="run folder") if main_rank else contextlib.nullcontext():  # one train per folder
+        if not args.resume:
+            _claim_run_dir(run_dir, args.overwrite, clear=main_rank)  # every rank checks: all refuse, or none
+            if main_rank:
+                atomic_write_text(run_dir / RUN_FILE, json.dumps({"out": str(out), "prior": prior}, indent=1) + "\n")
+        return _train_and_save(cfg, guidance, out, run_dir, shapes, resume=bool(args.resume), main_rank=main_rank)
 
-            atomic_write_text(run_dir / RUN_FILE, json.dumps({"out": str(out), "prior": prior}, indent=1) + "\n")
-    return _train_and_save(cfg, guidance, out, run_dir, resume=bool(args.resume), main_rank=main_rank)
+
+MAX_STEPS = 10_000_000  # months of CPU time at the toy scale: a larger step count is a typo
+SEED_RANGE = (-2**63, 2**63 - 1)  # what torch's generators take (a rank adds a small offset to its seed)
+
+
+def _check_bounds(cfg) -> None:
+    """Refuse values TrainConfig takes but no run can use: a step count past :data:`MAX_STEPS`, a seed outside
+    64 bits (torch would say only "Overflow when unpacking long long", after the run folder is written)."""
+    if cfg.steps > MAX_STEPS:
+        raise UsageError(f"--steps (TrainConfig.steps) must be <= {MAX_STEPS:,}; got {cfg.steps:,}")
+    if not SEED_RANGE[0] <= cfg.seed <= SEED_RANGE[1]:
+        raise UsageError(f"--seed (TrainConfig.seed) must be a 64-bit integer, {SEED_RANGE[0]} to {SEED_RANGE[1]}; "
+                         f"got {cfg.seed}")
+
+
+def _preflight(cfg, guidance) -> dict:
+    """The checks the trainer makes only after it has written into the run folder, made first: the prompt goes
+    through the prior's text encoder (too many words: ValueError) and the training shapes for ``cfg.k`` load
+    (none shipped: FileNotFoundError). -> the shapes, as ``train_detailizer`` keyword arguments."""
+    from ..toy.shapes import simple_shape
+    from ..toy.training import toy_training_shapes
+
+    guidance.encode_prompt([cfg.prompt])
+    if not (cfg.one_stage or cfg.stage1_steps < cfg.steps):  # stage 1 only: no training set
+        return {"stage1_shape": simple_shape(cfg.category_list[0], cfg.k)}
+    simple, train = toy_training_shapes(cfg)
+    return {"stage1_shape": simple, "shapes": train}
 
 
 RUN_FILE = "cli.json"  # in the run folder: --out and --prior of the run, for `train --resume RUN_DIR`
@@ -85,6 +115,7 @@ def _new_run(args, TrainConfig):
 def _resumed_run(args, TrainConfig):
     """(run folder, TrainConfig, --out path, prior) of ``--resume RUN_DIR``: the run's own saved config."""
     from ..runlog import CONFIG_FILE
+    from ..train_config import load_config
 
     run_dir = Path(args.resume)
     given = [f for f, v in (("--prompt", args.prompt), ("--config", args.config), ("--category", args.category),
@@ -95,12 +126,14 @@ def _resumed_run(args, TrainConfig):
                          "(only --out and --prior may be given)")
     if not (run_dir / "checkpoint.pt").is_file():
         raise FileNotFoundError(f"nothing to resume in {run_dir}: it holds no checkpoint.pt")
-    try:
-        saved = json.loads((run_dir / CONFIG_FILE).read_text())
+    try:  # load_config: one JSON object of known fields, else a ValueError
+        saved = load_config(run_dir / CONFIG_FILE)
         extra = json.loads((run_dir / RUN_FILE).read_text()) if (run_dir / RUN_FILE).is_file() else {}
-    except (OSError, ValueError) as e:
+        if not isinstance(extra, dict):
+            raise ValueError(f"{RUN_FILE} must hold one JSON object; got {type(extra).__name__}")
+        cfg = TrainConfig.from_dict({**saved, "out_dir": str(run_dir)})  # older (flat) config.json files too
+    except (OSError, ValueError, TypeError) as e:
         raise ValueError(f"cannot resume {run_dir}: its {CONFIG_FILE} / {RUN_FILE} is unreadable ({e})") from None
-    cfg = TrainConfig.from_dict({**saved, "out_dir": str(run_dir)})  # older (flat) config.json files too
     out = Path(args.out or extra.get("out") or _default_out(cfg.prompt))
     return run_dir, cfg, out, args.prior or extra.get("prior")
 
@@ -122,14 +155,16 @@ def _claim_run_dir(run_dir: Path, overwrite: bool, clear: bool = True) -> None:
         p.unlink(missing_ok=True)
 
 
-def _train_and_save(cfg, guidance, out: Path, run_dir: Path, resume: bool, main_rank: bool = True) -> int:
+def _train_and_save(cfg, guidance, out: Path, run_dir: Path, shapes: dict, resume: bool, main_rank: bool = True) -> int:
+    """Train (``shapes``: :func:`_preflight`'s) and save ``--out``; if that fails, save the weights elsewhere and say
+    where. -> the exit code (128 + signal when interrupted)."""
     from ..distributed import shutdown
     from ..runlog import TrainingInterrupted
     from ..toy.training import train_detailizer
 
     t0 = time.perf_counter()
     try:  # under torchrun every rank trains (artdeco_lite.distributed); rank 0 writes
-        det = train_detailizer(cfg, guidance, resume=resume).detailizer
+        det = train_detailizer(cfg, guidance, resume=resume, **shapes).detailizer
     except TrainingInterrupted as e:
         if main_rank:
             print(f"stopped after step {e.step} of {cfg.steps}; checkpoint in {run_dir}. Continue with: "
@@ -152,7 +187,7 @@ def _train_and_save(cfg, guidance, out: Path, run_dir: Path, resume: bool, main_
 
             safe = Path(tempfile.gettempdir()) / f"artdeco_{slug(cfg.prompt)}_{os.getpid()}.pt"
             det.save(safe, **meta)
-        raise OSError(f"could not write {out} ({e.strerror or e}); the trained weights are safe in {safe}") from None
+        raise OSError(f"could not write {out}; the trained weights are safe in {safe} ({e.strerror or e})") from None
     print(f"wrote {out} ({cfg.steps} steps in {wall:.0f} s; run folder {run_dir}); use it with --detailizer {out}, "
           f"or copy it to data/checkpoints/ to list it")
     return 0

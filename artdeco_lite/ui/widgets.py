@@ -321,8 +321,20 @@ class VoxelEditor:
             self.status.value = f"<span style='color:#b00'>{type(e).__name__}: {html.escape(str(e), quote=False)}</span>"
 
     def _on_detailizer(self, change):
-        self.detailizer = self._given if change["new"] == GIVEN else make_detailizer(change["new"])
-        self._safe(self._detailize)
+        self._safe(self._switch_detailizer, change)
+
+    def _switch_detailizer(self, change):
+        """Load the chosen detailizer and detailize; an unreadable checkpoint puts the dropdown back (quietly) to
+        the detailizer still in use and raises, for :meth:`_safe` to show."""
+        try:
+            detailizer = self._given if change["new"] == GIVEN else make_detailizer(change["new"])
+        except Exception:
+            self.detailizer_dd.unobserve(self._on_detailizer, names="value")
+            self.detailizer_dd.value = change["old"]
+            self.detailizer_dd.observe(self._on_detailizer, names="value")
+            raise
+        self.detailizer = detailizer
+        self._detailize()
 
     def _on_start(self, _change):
         if not self._holding:
