@@ -53,6 +53,25 @@ def test_d8_a_stale_lock_is_taken_over_held_while_training_and_released(work, ca
     assert seen == [str(os.getpid())] and not (work / "run" / ".lock").exists()
 
 
+def test_d8_the_lock_holds_across_processes_and_a_killed_holder_leaves_it_stale(tmp_path):
+    from artdeco_lite.checkpointing import RunLock
+
+    code = ("import sys, time\nfrom artdeco_lite.checkpointing import RunLock\n"
+            "with RunLock(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(60)\n")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "run")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(FileExistsError, match=f"in use by process {holder.pid}"):
+            with RunLock(tmp_path / "run"):
+                pass
+    finally:
+        holder.kill()
+        holder.wait()
+    with RunLock(tmp_path / "run"):  # SIGKILL could not remove its lock: stale, taken over
+        assert (tmp_path / "run" / ".lock").read_text().strip() == str(os.getpid())
+    assert not (tmp_path / "run" / ".lock").exists()
+
+
 # ------------------------------------------------------------------ D9 / D10: --resume on a damaged run folder
 def test_d9_d10_resume_from_a_damaged_run_folder_is_one_line(work, capsys):
     rc, _, err = train(capsys, work, steps=1)

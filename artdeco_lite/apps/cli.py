@@ -8,7 +8,8 @@ a failed command leaves no partial file.
 ``train`` always has a run folder (``--run-dir``, default ``outputs/runs/<prompt>``) with the resumable
 ``checkpoint.pt``, ``config.json`` and ``metrics.jsonl``; Ctrl-C / SIGTERM checkpoint after the current step (exit
 128 + signal) and ``train --resume RUN_DIR`` continues bit-identically; a folder holding an earlier run's
-checkpoint is refused unless ``--overwrite``. The library logs through ``logging``; the CLI shows INFO on stderr.
+checkpoint is refused unless ``--overwrite``, and so is a folder another ``train`` holds (its ``.lock``). Error and
+warning lines are cut to 300 characters. The library logs through ``logging``; the CLI shows INFO on stderr.
 """
 from __future__ import annotations
 
