@@ -11,7 +11,8 @@ holds an earlier run's checkpoint is refused unless ``--overwrite``, and every c
 text encoder, the training shapes, the step and seed bounds) runs before anything in the folder is deleted or
 written; one train at a time per folder (:class:`~artdeco_lite.checkpointing.RunLock`, held for the whole run);
 Ctrl-C / SIGTERM checkpoint after the step (:mod:`artdeco_lite.runlog`, exit 128 + signal); if saving ``--out``
-still fails at the end (a full disk), the weights are kept in the run folder and the error says where. Under ``torchrun`` every rank trains and rank 0 writes.
+still fails at the end (a full disk), the weights are kept in the run folder and the error says where. Under
+``torchrun`` every rank trains and rank 0 writes.
 """
 from __future__ import annotations
 
