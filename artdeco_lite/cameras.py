@@ -12,6 +12,10 @@ Convention (keep it everywhere)
 * ``fovy`` is the *vertical* field of view in **radians** (the sampling functions take degrees, like the
   official configs). Pixels are square; pixel ``(row i, col j)`` has its centre at ``(j + 0.5, i + 0.5)``;
   row 0 is the top of the image.
+* **Zoom-in groups** (:func:`sample_zoom_group`, a DEPARTURE for the toy prior v2, issue 28): the 4 views of an
+  official group keep their eyes but look at one point of the shape's surface with a 2-3x narrower fovy, so the
+  prior's 32 px see the fine voxels. ``Cameras.look_at`` records that point (None = the origin, every other
+  sampler); :func:`view_condition` gives the prior (fovy, look-at).
 """
 from __future__ import annotations
 
@@ -33,6 +37,9 @@ __all__ = [
     "get_rays",
     "mvdream_camera_condition",
     "project_points",
+    "sample_zoom_group",
+    "surface_points",
+    "view_condition",
 ]
 
 
@@ -47,6 +54,7 @@ class Cameras:
     elevation : (V,) degrees.
     azimuth : (V,) degrees.
     distance : (V,) distance of the camera centre from the origin.
+    look_at : (V, 3) the world point each view looks at, or None = the origin (all but zoom-in groups).
     """
 
     c2w: torch.Tensor
@@ -54,6 +62,7 @@ class Cameras:
     elevation: torch.Tensor
     azimuth: torch.Tensor
     distance: torch.Tensor
+    look_at: torch.Tensor | None = None
 
     def __post_init__(self):
         if self.c2w.ndim != 3 or self.c2w.shape[1:] != (4, 4):
@@ -63,6 +72,9 @@ class Cameras:
             t = getattr(self, name)
             if t.shape != (v,):
                 raise ValueError(f"{name} must have shape ({v},) to match c2w; got {tuple(t.shape)}")
+        if self.look_at is not None and tuple(self.look_at.shape) != (v, 3):
+            raise ValueError(f"look_at must have shape ({v}, 3) to match c2w (or be None); got "
+                             f"{tuple(self.look_at.shape)}")
         if (self.fovy <= 0).any() or (self.fovy >= math.pi).any():
             raise ValueError("fovy must be in (0, pi) radians; did you pass degrees?")
 
@@ -73,10 +85,17 @@ class Cameras:
         """Select views with an int, a slice, an index tensor or a bool mask; always returns ``Cameras``."""
         if isinstance(idx, int):
             idx = slice(idx, idx + 1) if idx != -1 else slice(-1, None)
-        return Cameras(self.c2w[idx], self.fovy[idx], self.elevation[idx], self.azimuth[idx], self.distance[idx])
+        return Cameras(self.c2w[idx], self.fovy[idx], self.elevation[idx], self.azimuth[idx], self.distance[idx],
+                       None if self.look_at is None else self.look_at[idx])
 
     def to(self, device) -> "Cameras":
-        return Cameras(*(getattr(self, f).to(device) for f in self._fields()))
+        return Cameras(*(getattr(self, f).to(device) for f in self._fields()),
+                       None if self.look_at is None else self.look_at.to(device))
+
+    @property
+    def targets(self) -> torch.Tensor:
+        """(V, 3) the points looked at: ``look_at``, or zeros (the origin) where it is None."""
+        return self.look_at if self.look_at is not None else torch.zeros(len(self), 3, device=self.device)
 
     @property
     def device(self) -> torch.device:
@@ -96,7 +115,8 @@ class Cameras:
         """Concatenate several camera batches along the view axis."""
         if len(cams) == 0:
             raise ValueError("Cameras.cat needs at least one Cameras object")
-        return Cameras(*(torch.cat([getattr(c, f) for c in cams]) for f in Cameras._fields()))
+        look_at = None if all(c.look_at is None for c in cams) else torch.cat([c.targets for c in cams])
+        return Cameras(*(torch.cat([getattr(c, f) for c in cams]) for f in Cameras._fields()), look_at)
 
 
 # --------------------------------------------------------------------------- construction
@@ -175,6 +195,42 @@ def sample_camera_groups(generator: torch.Generator, n_groups: int, n_views: int
     if n_groups < 1:
         raise ValueError(f"n_groups must be >= 1; got {n_groups}")
     return Cameras.cat([sample_camera_group(generator, n_views, **kwargs) for _ in range(n_groups)])
+
+
+def sample_zoom_group(generator: torch.Generator, look_at: torch.Tensor, n_views: int = 4,
+                      zoom_range: tuple[float, float] = (2.0, 3.0), **kwargs) -> Cameras:
+    """A zoom-in group (DEPARTURE, issue 28; MVDream-threestudio's unused ``zoom_range`` narrows the fovy around the
+    origin, this one around a part): an official group (:func:`sample_camera_group`, ``kwargs``), whose views keep
+    their eyes but look at the world point ``look_at`` (3,) with ``tan(fovy / 2)`` divided by a zoom z ~
+    U(zoom_range), shared by the group (so a part appears z times larger). MVDream's layout (4 views, 90 deg apart
+    in azimuth, one elevation) is kept; the ``elevation``/``azimuth``/``distance`` fields stay the eyes' (seen from
+    the origin) and ``look_at`` records the point, (n_views, 3)."""
+    if not zoom_range[0] >= 1.0:
+        raise ValueError(f"zoom_range must be (low, high) with 1 <= low <= high; got {zoom_range}")
+    base = sample_camera_group(generator, n_views, **kwargs)
+    zoom = _uniform(generator, *zoom_range)
+    target = torch.as_tensor(look_at, dtype=torch.float32).reshape(1, 3).expand(n_views, 3).clone()
+    fovy = 2 * torch.atan(torch.tan(base.fovy / 2) / zoom)
+    return Cameras(look_at_c2w(base.positions, target), fovy, base.elevation, base.azimuth, base.distance, target)
+
+
+def surface_points(voxels: torch.Tensor) -> torch.Tensor:
+    """World centres (P, 3) of the surface voxels of a binary grid (K, K, K), indexed [x, y, z] like
+    :mod:`artdeco_lite.voxels`: the occupied voxels with an empty voxel among their 26 neighbours (outside the grid
+    counts as empty). Where the detail a zoom-in group should look at lies."""
+    occ = torch.as_tensor(voxels).bool()
+    if occ.ndim != 3 or not occ.any():
+        raise ValueError(f"voxels must be a non-empty (K, K, K) grid; got shape {tuple(occ.shape)}")
+    pad = torch.nn.functional.pad(occ[None, None].float(), (1,) * 6)  # outside the grid = empty
+    inner = -torch.nn.functional.max_pool3d(-pad, 3, stride=1, padding=0)[0, 0] > 0  # all 26 neighbours occupied
+    idx = (occ & ~inner).nonzero()  # never empty: the border of the occupied box is surface
+    return -1.0 + (idx.float() + 0.5) * 2.0 / occ.shape[0]
+
+
+def view_condition(cameras: Cameras) -> torch.Tensor:
+    """The toy prior v2's view condition beside MVDream's c2w: (V, 4) = (fovy in radians, look-at x, y, z); the
+    look-at is 0 for every group but zoom-in groups. MVDream's flattened c2w carries neither (issue 28)."""
+    return torch.cat([cameras.fovy[:, None], cameras.targets], dim=1)
 
 
 def orbit_cameras(n: int, elevation: float = 15.0, distance: float = 3.0, fovy: float = 40.0,

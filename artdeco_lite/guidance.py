@@ -15,6 +15,12 @@ The SDS code (``artdeco_lite.losses``) only ever talks to a :class:`Guidance`:
 A real MVDream implements the same five members (its camera input is ``c2w`` with unit-normalised
 translation flattened to 16 numbers, see :func:`artdeco_lite.cameras.mvdream_camera_condition`) and then
 works with the unchanged SDS code and trainer.
+
+**Render kinds and the view condition** (DEPARTURE, issue 28; the paper distils albedo renders only): a prior
+says which renders it has learned, ``render_kinds`` (default ``("albedo",)``; the toy prior v2 also ``"normal"``,
+camera-space normal maps), and whether it reads each view's (fovy, look-at) (``view_condition``, for zoom-in
+groups). :meth:`Guidance.conditioned` returns the prior seen through one kind and view condition, as a
+:class:`Guidance` the unchanged SDS code takes; for albedo without a view condition it is the prior itself.
 """
 from __future__ import annotations
 
@@ -26,7 +32,7 @@ import torch.nn.functional as F
 
 from .diffusion import NoiseSchedule
 
-__all__ = ["Guidance", "GaussianGuidance"]
+__all__ = ["Guidance", "GaussianGuidance", "ConditionedGuidance"]
 
 
 class Guidance(nn.Module):
@@ -40,10 +46,17 @@ class Guidance(nn.Module):
         Side of the square images the model works on (after ``encode_images``).
     schedule : NoiseSchedule
         The training noise schedule.
+    render_kinds : tuple of str
+        The renders the prior has learned (``predict_noise(..., kind=...)`` where there are several). A real
+        MVDream: ``("albedo",)`` (it saw RGB images only).
+    view_condition : bool
+        Whether ``predict_noise`` takes ``view`` (N, 4) = (fovy, look-at) (:func:`artdeco_lite.cameras.view_condition`).
     """
 
     num_views: int = 4
     image_size: int = 32
+    render_kinds: tuple[str, ...] = ("albedo",)
+    view_condition: bool = False
 
     def __init__(self, schedule: NoiseSchedule | None = None) -> None:
         super().__init__()
@@ -87,6 +100,17 @@ class Guidance(nn.Module):
                       c2w: torch.Tensor | None = None) -> torch.Tensor:  # pragma: no cover - interface
         """Epsilon prediction. x_t (N, C, h, w); t (N,) long; cond (N, ...); c2w (N, 4, 4) or None."""
         raise NotImplementedError
+
+    def conditioned(self, kind: str = "albedo", view: torch.Tensor | None = None) -> "Guidance":
+        """This prior for renders of ``kind`` from views with the view condition ``view`` (N, 4) (ignored by a prior
+        without ``view_condition``): itself where there is nothing to add, else a :class:`ConditionedGuidance`.
+        A kind the prior has not learned is a ValueError."""
+        if kind not in self.render_kinds:
+            raise ValueError(f"this prior ({type(self).__name__}) has learned the render kinds {self.render_kinds}, "
+                             f"not {kind!r}")
+        if len(self.render_kinds) == 1 and not (self.view_condition and view is not None):
+            return self
+        return ConditionedGuidance(self, kind, view if self.view_condition else None)
 
     def predict_noise_cfg(self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor,
                           c2w: torch.Tensor | None = None, guidance_scale: float = 50.0
@@ -167,3 +191,37 @@ class GaussianGuidance(Guidance):
         """Closed-form ``E_eps[w (eps_hat - eps)]`` for clean images x (N, C, h, w) (no CFG)."""
         a, s = self.schedule.alpha_sigma(t.to(x.device), like=x)
         return weight * s * a * (x - self.mean_for(cond).to(x)) / (a**2 * self.std**2 + s**2)
+
+
+class ConditionedGuidance(Guidance):
+    """A prior with one render kind and a per-view condition fixed (:meth:`Guidance.conditioned`): the five members of
+    the interface, forwarded to ``base`` with ``kind=`` (where it has several kinds) and ``view=`` (where it reads a
+    view condition; ``view`` (N, 4) is tiled to the 2N images of a CFG batch). Holds no parameters of its own."""
+
+    def __init__(self, base: Guidance, kind: str, view: torch.Tensor | None) -> None:
+        super().__init__(base.schedule)
+        object.__setattr__(self, "base", base)  # a plain reference, not a submodule: .to()/.eval() stay the base's
+        self.kind, self.view = kind, view
+        self.num_views, self.image_size = base.num_views, base.image_size
+        self.render_kinds, self.view_condition = base.render_kinds, base.view_condition
+
+    def encode_images(self, rgb):
+        return self.base.encode_images(rgb)
+
+    def decode_images(self, x):
+        return self.base.decode_images(x)
+
+    def encode_prompt(self, prompts):
+        return self.base.encode_prompt(prompts)
+
+    def null_cond(self, device=None):
+        return self.base.null_cond(device)
+
+    def predict_noise(self, x_t, t, cond, c2w=None):
+        extra = {"kind": self.kind} if len(self.render_kinds) > 1 else {}
+        if self.view is not None:
+            reps = x_t.shape[0] // self.view.shape[0]
+            if reps * self.view.shape[0] != x_t.shape[0]:
+                raise ValueError(f"view has {self.view.shape[0]} rows for {x_t.shape[0]} images")
+            extra["view"] = self.view.to(x_t).repeat(reps, 1)
+        return self.base.predict_noise(x_t, t, cond, c2w, **extra)

@@ -14,233 +14,36 @@ relies on:
   (MVDream's "3D self-attention": ``(B*V, C, 8, 8) -> (B, V*64, C)``). ``num_views=1`` gives the
   single-view prior of the "Ours + SD" ablation (paper Fig. "single-view vs. multi-view").
 
-UNet layout (``channels = (32, 64, 96)``, 1.39M parameters)::
-
-    3x32x32 -> conv -> Res(32) @32 -> down -> Res(64) @16 -> down -> Res(96) @8
-            -> mid: Res(96) + Attn + Res(96) @8
-            -> [cat skip] Res(96) + Attn @8 -> up, [cat skip], 1x1 fuse -> Res(64) @16
-            -> up, [cat skip], 1x1 fuse -> Res(32) @32 -> conv -> eps (3x32x32)
-
-Each residual block is FiLM-modulated (scale/shift) by ``emb = time + prompt + camera``.
+The network (a 1.39M-parameter UNet, FiLM-modulated by ``emb = time + prompt + camera``) is in
+:mod:`artdeco_lite.toy.toy_unet`. The **v2 prior** (issue 28; config ``kinds = ("albedo", "normal")``,
+``view_condition = True``) also learns camera-space normal maps (a render-kind embedding) and zoom-in views (an MLP
+on each view's fovy and look-at point); ``predict_noise(..., kind="normal", view=...)``, or through
+``prior.conditioned(kind, view)`` for the SDS code. The shipped prior is v1 and predicts exactly as before.
 Departures from MVDream: pixel space (no VAE), 32x32 instead of 256x256, our own tiny text encoder
 instead of OpenCLIP, attention only at 8x8 (two blocks), FiLM instead of additive time conditioning.
 """
 from __future__ import annotations
 
 import dataclasses
-import math
-from dataclasses import dataclass
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Sequence
 
 import torch
-import torch.nn as nn
-import torch.nn.functional as F
 
-from ..cameras import mvdream_camera_condition
+from ..cameras import canonical_views, view_condition
 from ..checkpointing import atomic_torch_save
 from ..diffusion import NoiseSchedule
 from ..guidance import Guidance
 from ..paths import data_path, missing_data_error
 from .text import Tokenizer
+from .toy_unet import (RENDER_KINDS, MultiViewAttention, ResBlock, TextEncoder, ToyMVUNet,  # noqa: F401 (re-exported)
+                       ToyPriorConfig, camera_condition, timestep_embedding)
 
 __all__ = ["ToyPriorConfig", "ToyMVUNet", "ToyMVDiffusion", "load_toy_prior", "DEFAULT_PRIOR_PATH",
-           "camera_condition", "sample_checksum"]
+           "camera_condition", "sample_checksum", "RENDER_KINDS"]
 
 DEFAULT_PRIOR_PATH = data_path("toy_prior", "toy_prior.pt")  # artdeco_lite.paths (ARTDECO_DATA_DIR overrides)
-FORMAT_VERSION = 1  # bump when the checkpoint layout changes
-
-
-@dataclass
-class ToyPriorConfig:
-    """Architecture of the toy prior (everything needed to rebuild it from a checkpoint)."""
-
-    vocab_size: int = 64  # number of token ids incl. padding id 0 (set from the tokenizer)
-    num_views: int = 4  # views per group attending to each other (MVDream: 4; single-view ablation: 1)
-    image_size: int = 32  # square images, pixel space
-    channels: tuple[int, int, int] = (32, 64, 96)  # widths at 32, 16, 8 pixels (128 at 8x8: ~1.5x slower)
-    emb_dim: int = 128  # time / prompt / camera embedding width
-    text_dim: int = 64  # token embedding width of the text encoder
-    max_tokens: int = 8  # longest prompt (tokens); encode_prompt pads to exactly this length
-    heads: int = 4  # attention heads (self- and cross-attention)
-    groups: int = 8  # GroupNorm groups
-    use_camera: bool = True  # camera conditioning (False = camera-agnostic, like Stable Diffusion)
-    cross_attention: bool = True  # 8x8 features attend to the prompt tokens
-
-    def __post_init__(self):
-        self.channels = tuple(int(c) for c in self.channels)
-        if len(self.channels) != 3 or any(c % self.groups for c in self.channels):
-            raise ValueError(f"channels must be 3 widths divisible by groups={self.groups}; got {self.channels}")
-        if self.image_size % 4:
-            raise ValueError(f"image_size must be divisible by 4; got {self.image_size}")
-        if self.num_views < 1:
-            raise ValueError(f"num_views must be >= 1; got {self.num_views}")
-
-
-def camera_condition(c2w: torch.Tensor) -> torch.Tensor:
-    """(N, 4, 4) camera-to-world -> (N, 16) MVDream camera condition (unit-normalised translation)."""
-    if c2w.dim() != 3 or c2w.shape[1:] != (4, 4):
-        raise ValueError(f"c2w must have shape (N, 4, 4); got {tuple(c2w.shape)}")
-    # The one home of the mechanism is cameras.mvdream_camera_condition, which only reads `.c2w`.
-    return mvdream_camera_condition(SimpleNamespace(c2w=c2w.float()))
-
-
-def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
-    """Sinusoidal embedding of integer timesteps (N,) -> (N, dim) (DDPM / Transformer positional code)."""
-    half = dim // 2
-    freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32, device=t.device) / half)
-    args = t.float()[:, None] * freqs[None]
-    return torch.cat([args.cos(), args.sin()], dim=-1)
-
-
-class ResBlock(nn.Module):
-    """GroupNorm-SiLU-conv x2 with FiLM (scale, shift) from the embedding and a residual path."""
-
-    def __init__(self, cin: int, cout: int, emb_dim: int, groups: int):
-        super().__init__()
-        self.norm1, self.conv1 = nn.GroupNorm(groups, cin), nn.Conv2d(cin, cout, 3, padding=1)
-        self.film = nn.Linear(emb_dim, 2 * cout)
-        self.norm2, self.conv2 = nn.GroupNorm(groups, cout), nn.Conv2d(cout, cout, 3, padding=1)
-        nn.init.zeros_(self.conv2.weight)  # each block starts as the identity (stable early training)
-        nn.init.zeros_(self.conv2.bias)
-        self.skip = nn.Conv2d(cin, cout, 1) if cin != cout else nn.Identity()
-
-    def forward(self, x: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:  # x (N, cin, h, w), emb (N, E)
-        h = self.conv1(F.silu(self.norm1(x)))
-        scale, shift = self.film(F.silu(emb))[:, :, None, None].chunk(2, dim=1)
-        h = self.norm2(h) * (1 + scale) + shift
-        return self.skip(x) + self.conv2(F.silu(h))
-
-
-class MultiViewAttention(nn.Module):
-    """MVDream's 3D self-attention over all views of a group, then cross-attention to the prompt tokens.
-
-    Self-attention: ``(B*V, C, h, w) -> (B, V*h*w, C)``, so every pixel of every view attends to every
-    pixel of all V views (V = 1: ordinary per-image self-attention). Positions carry a learned embedding
-    shared by the views; which view is which comes from the camera embedding.
-    """
-
-    def __init__(self, channels: int, num_views: int, tokens: int, text_dim: int, heads: int, groups: int,
-                 cross_attention: bool):
-        super().__init__()
-        self.v, self.heads = num_views, heads
-        self.pos = nn.Parameter(torch.zeros(1, tokens, channels))
-        self.norm = nn.GroupNorm(groups, channels)
-        self.qkv, self.proj = nn.Linear(channels, 3 * channels), nn.Linear(channels, channels)
-        self.cross = cross_attention
-        if cross_attention:
-            self.norm_x = nn.LayerNorm(channels)
-            self.q, self.kv = nn.Linear(channels, channels), nn.Linear(text_dim, 2 * channels)
-            self.proj_x = nn.Linear(channels, channels)
-            nn.init.zeros_(self.proj_x.weight)
-            nn.init.zeros_(self.proj_x.bias)
-        nn.init.zeros_(self.proj.weight)  # residual branches start at zero
-        nn.init.zeros_(self.proj.bias)
-
-    def _split(self, x: torch.Tensor) -> torch.Tensor:  # (B, S, C) -> (B, heads, S, C / heads)
-        return x.unflatten(-1, (self.heads, -1)).transpose(1, 2)
-
-    def forward(self, x: torch.Tensor, ctx: torch.Tensor, ctx_mask: torch.Tensor) -> torch.Tensor:
-        n, c, h, w = x.shape
-        b = n // self.v
-        tok = self.norm(x).flatten(2).transpose(1, 2) + self.pos  # (N, hw, C)
-        q, k, v = self.qkv(tok.reshape(b, self.v * h * w, c)).chunk(3, dim=-1)  # (B, V*hw, C): 3D attention
-        a = F.scaled_dot_product_attention(self._split(q), self._split(k), self._split(v))
-        out = self.proj(a.transpose(1, 2).reshape(b, self.v * h * w, c)).reshape(n, h * w, c)  # (N, hw, C)
-        if self.cross:  # per image: (N, hw, C) queries on the (N, L+1, D) prompt tokens
-            k, v = self.kv(ctx).chunk(2, dim=-1)
-            a = F.scaled_dot_product_attention(self._split(self.q(self.norm_x(tok + out))), self._split(k),
-                                               self._split(v), attn_mask=ctx_mask[:, None, None, :])
-            out = out + self.proj_x(a.transpose(1, 2).reshape(n, h * w, c))
-        return x + out.transpose(1, 2).reshape(n, c, h, w)
-
-
-class TextEncoder(nn.Module):
-    """Token ids (N, L) (0 = padding) -> pooled prompt vector (N, D) and context tokens (N, L+1, D) + mask.
-
-    A learned "register" token is prepended so that the all-padding null prompt still has one key to
-    attend to; the null prompt's pooled vector is its own learned parameter (``null``), used by CFG.
-    """
-
-    def __init__(self, vocab_size: int, dim: int, max_tokens: int, heads: int):
-        super().__init__()
-        self.max_tokens = max_tokens
-        self.embed = nn.Embedding(vocab_size, dim, padding_idx=0)
-        self.pos = nn.Parameter(0.02 * torch.randn(1, max_tokens + 1, dim))
-        self.register = nn.Parameter(0.02 * torch.randn(1, 1, dim))
-        self.null = nn.Parameter(torch.zeros(dim))  # the null prompt's pooled embedding
-        self.layer = nn.TransformerEncoderLayer(dim, heads, 2 * dim, dropout=0.0, batch_first=True, norm_first=True)
-        self.norm = nn.LayerNorm(dim)
-
-    def forward(self, ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        n, length = ids.shape
-        if length > self.max_tokens:
-            raise ValueError(f"prompt has {length} tokens; this prior takes at most {self.max_tokens}")
-        real = ids != 0  # (N, L)
-        x = torch.cat([self.register.expand(n, -1, -1), self.embed(ids)], dim=1) + self.pos[:, : length + 1]
-        keep = torch.cat([torch.ones(n, 1, dtype=torch.bool, device=ids.device), real], dim=1)  # (N, L+1)
-        x = self.norm(self.layer(x, src_key_padding_mask=~keep))
-        pooled = (x[:, 1:] * real[..., None]).sum(1) / real.sum(1, keepdim=True).clamp(min=1)
-        pooled = torch.where(real.any(1, keepdim=True), pooled, self.null.expand(n, -1))
-        return pooled, x, keep
-
-
-class ToyMVUNet(nn.Module):
-    """The denoiser ``eps_theta(x_t, t, prompt, camera)`` on N = B * num_views images, group-major."""
-
-    def __init__(self, cfg: ToyPriorConfig):
-        super().__init__()
-        self.cfg = cfg
-        c0, c1, c2 = cfg.channels
-        e, g = cfg.emb_dim, cfg.groups
-        self.time_mlp = nn.Sequential(nn.Linear(e, e), nn.SiLU(), nn.Linear(e, e))
-        self.text = TextEncoder(cfg.vocab_size, cfg.text_dim, cfg.max_tokens, cfg.heads)
-        self.text_proj = nn.Sequential(nn.Linear(cfg.text_dim, e), nn.SiLU(), nn.Linear(e, e))
-        self.cam_mlp = nn.Sequential(nn.Linear(16, e), nn.SiLU(), nn.Linear(e, e)) if cfg.use_camera else None
-        tokens = (cfg.image_size // 4) ** 2
-        attn = lambda: MultiViewAttention(c2, cfg.num_views, tokens, cfg.text_dim, cfg.heads, g, cfg.cross_attention)
-        self.stem = nn.Conv2d(3, c0, 3, padding=1)
-        self.enc0, self.down0 = ResBlock(c0, c0, e, g), nn.Conv2d(c0, c0, 3, stride=2, padding=1)
-        self.enc1, self.down1 = ResBlock(c0, c1, e, g), nn.Conv2d(c1, c1, 3, stride=2, padding=1)
-        self.enc2 = ResBlock(c1, c2, e, g)
-        self.mid1, self.attn_mid, self.mid2 = ResBlock(c2, c2, e, g), attn(), ResBlock(c2, c2, e, g)
-        self.dec2, self.attn_dec = ResBlock(2 * c2, c2, e, g), attn()
-        # skip connections: concatenate, then a cheap 1x1 fuse to the level's width (the 3x3 convs at 32x32
-        # on concatenated channels would cost ~40% of the forward)
-        self.fuse1, self.dec1 = nn.Conv2d(c2 + c1, c1, 1), ResBlock(c1, c1, e, g)
-        self.fuse0, self.dec0 = nn.Conv2d(c1 + c0, c0, 1), ResBlock(c0, c0, e, g)
-        self.out = nn.Sequential(nn.GroupNorm(g, c0), nn.SiLU(), nn.Conv2d(c0, 3, 3, padding=1))
-        nn.init.zeros_(self.out[-1].weight)
-        nn.init.zeros_(self.out[-1].bias)
-
-    def forward(self, x: torch.Tensor, t: torch.Tensor, ids: torch.Tensor,
-                cam: torch.Tensor | None = None) -> torch.Tensor:
-        """x (N, 3, S, S); t (N,) long; ids (N, L) token ids; cam (N, 16) or None -> eps (N, 3, S, S)."""
-        cfg = self.cfg
-        n = x.shape[0]
-        if x.dim() != 4 or x.shape[1:] != (3, cfg.image_size, cfg.image_size):
-            raise ValueError(f"x must be (N, 3, {cfg.image_size}, {cfg.image_size}); got {tuple(x.shape)}")
-        if n % cfg.num_views:
-            raise ValueError(f"N = {n} images is not a whole number of {cfg.num_views}-view groups")
-        if t.shape != (n,) or ids.dim() != 2 or ids.shape[0] != n:
-            raise ValueError(f"need t (N,) and token ids (N, L) with N = {n}; got {tuple(t.shape)}, {tuple(ids.shape)}")
-        x = x.contiguous(memory_format=torch.channels_last)  # ~1.3x faster oneDNN convolutions on CPU
-        pooled, ctx, keep = self.text(ids)
-        emb = self.time_mlp(timestep_embedding(t, cfg.emb_dim)) + self.text_proj(pooled)
-        if self.cam_mlp is not None:
-            if cam is None:
-                raise ValueError("this toy prior is camera-conditioned: pass c2w (N, 4, 4)")
-            emb = emb + self.cam_mlp(cam)
-        h0 = self.enc0(self.stem(x), emb)  # (N, c0, 32, 32)
-        h1 = self.enc1(self.down0(h0), emb)  # (N, c1, 16, 16)
-        h2 = self.enc2(self.down1(h1), emb)  # (N, c2, 8, 8)
-        h = self.mid2(self.attn_mid(self.mid1(h2, emb), ctx, keep), emb)
-        h = self.attn_dec(self.dec2(torch.cat([h, h2], 1), emb), ctx, keep)
-        up = lambda z: F.interpolate(z, scale_factor=2.0, mode="nearest")
-        h = self.dec1(self.fuse1(torch.cat([up(h), h1], 1)), emb)  # (N, c1, 16, 16)
-        h = self.dec0(self.fuse0(torch.cat([up(h), h0], 1)), emb)  # (N, c0, 32, 32)
-        return self.out(h).contiguous()
+FORMAT_VERSION = 1  # bump when the checkpoint layout changes (v2's config fields default to v1: still format 1)
 
 
 class ToyMVDiffusion(Guidance):
@@ -249,6 +52,7 @@ class ToyMVDiffusion(Guidance):
     ``encode_prompt`` -> token ids (B, max_tokens); ``predict_noise(x_t, t, cond, c2w)`` on N = B * num_views
     images (group-major) with per-image ids (N, max_tokens) and cameras (N, 4, 4) (ignored by a camera-agnostic
     prior). ``predict_noise_cfg`` is the base-class CFG. Images live in [-1, 1] at 32x32 (pixel space).
+    ``render_kinds`` and ``view_condition`` come from the config (v1: ``("albedo",)``, False).
     """
 
     def __init__(self, config: ToyPriorConfig | None = None, schedule: NoiseSchedule | None = None) -> None:
@@ -261,6 +65,7 @@ class ToyMVDiffusion(Guidance):
                              f"{self.tokenizer.vocab_size} ids; build the config with vocab_size=Tokenizer().vocab_size")
         self.config = config
         self.num_views, self.image_size = config.num_views, config.image_size
+        self.render_kinds, self.view_condition = tuple(config.kinds), bool(config.view_condition)
         self.net = ToyMVUNet(config).to(memory_format=torch.channels_last)
 
     def encode_prompt(self, prompts: Sequence[str]) -> torch.Tensor:
@@ -269,9 +74,11 @@ class ToyMVDiffusion(Guidance):
         return self.tokenizer.encode(list(prompts) if not isinstance(prompts, str) else prompts,
                                      max_len=self.config.max_tokens).to(self.net.stem.weight.device)
 
-    def predict_noise(self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor,
-                      c2w: torch.Tensor | None = None) -> torch.Tensor:
-        """Epsilon prediction. x_t (N, 3, 32, 32); t (N,) or scalar long; cond (N, L) ids; c2w (N, 4, 4)."""
+    def predict_noise(self, x_t: torch.Tensor, t: torch.Tensor, cond: torch.Tensor, c2w: torch.Tensor | None = None,
+                      kind="albedo", view: torch.Tensor | None = None) -> torch.Tensor:
+        """Epsilon prediction. x_t (N, 3, 32, 32); t (N,) or scalar long; cond (N, L) ids; c2w (N, 4, 4);
+        kind: a name of ``render_kinds`` or (N,) long indices into it (v2); view (N, 4) (fovy, look-at), needed by a
+        ``view_condition`` prior (v2), refused by others."""
         n = x_t.shape[0]
         t = torch.as_tensor(t, dtype=torch.long, device=x_t.device)
         t = t.expand(n) if t.dim() == 0 else t
@@ -284,7 +91,28 @@ class ToyMVDiffusion(Guidance):
             if c2w.shape[0] != n:
                 raise ValueError(f"c2w has {c2w.shape[0]} cameras for {n} images")
             cam = camera_condition(c2w).to(x_t)
-        return self.net(x_t, t, cond.long(), cam)
+        return self.net(x_t, t, cond.long(), cam, self._kind_index(kind, n, x_t.device), self._view(view, n, x_t))
+
+    def _kind_index(self, kind, n: int, device) -> torch.Tensor | None:
+        """kind (a name or (N,) indices) -> (N,) long indices, or None for a one-kind (v1) prior asked for albedo."""
+        if isinstance(kind, str):
+            if kind not in self.render_kinds:
+                raise ValueError(f"this toy prior has learned the render kinds {self.render_kinds}, not {kind!r}")
+            kind = torch.full((n,), self.render_kinds.index(kind), dtype=torch.long, device=device)
+        kind = torch.as_tensor(kind, dtype=torch.long, device=device).reshape(-1)
+        if kind.shape != (n,) or (kind < 0).any() or (kind >= len(self.render_kinds)).any():
+            raise ValueError(f"kind must be a name or (N,) = ({n},) indices into {self.render_kinds}")
+        return kind if len(self.render_kinds) > 1 else None
+
+    def _view(self, view, n: int, like: torch.Tensor) -> torch.Tensor | None:
+        if not self.view_condition:
+            if view is not None:
+                raise ValueError("this toy prior has no view condition (v1): pass view=None")
+            return None
+        if view is None or tuple(view.shape) != (n, 4):
+            raise ValueError(f"this toy prior reads a view condition (fovy, look-at): pass view ({n}, 4) "
+                             "(artdeco_lite.cameras.view_condition)")
+        return view.to(like)
 
     # -- persistence ------------------------------------------------------------------------
     def checkpoint_payload(self, state_dict: dict | None = None, half: bool = False, **meta) -> dict:
@@ -347,11 +175,12 @@ def sample_checksum(model: Guidance, n_steps: int = 10, seed: int = 0) -> dict:
     Two prompts x ``num_views`` canonical views; returns plain numbers (``mean``, ``abs_dev``, ``view_means``)
     that ``scripts/train_toy_prior.py`` stores next to the shipped weights and the tests compare against.
     """
-    from ..cameras import canonical_views
     from ..sampling import ddim_sample
 
     prompts = ["a brick chair", "a striped cake"]
-    cams = canonical_views().c2w[: model.num_views].repeat(len(prompts), 1, 1)
+    views = canonical_views()[: model.num_views]
+    cams = views.c2w.repeat(len(prompts), 1, 1)
+    model = model.conditioned("albedo", view_condition(views).repeat(len(prompts), 1))  # v1: the model itself
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # CPU reductions depend on the thread split
     try:
