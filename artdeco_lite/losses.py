@@ -45,7 +45,8 @@ MASK_TARGETS = ("coarse", "structure_mask")
 class SDSConfig:
     """The score-distillation loss (Eq. (1)); read by :func:`sds_loss`. Defaults = the official ART-DECO / MVDream
     code. The toy preset departs in ``form``, ``guidance_scale``, ``recon_std_rescale`` and ``t_range``
-    (``artdeco_lite/configs/toy.json`` says why)."""
+    (``artdeco_lite/configs/toy.json`` says why); ``normal_weight`` / ``normal_every`` (SDS on normal maps too) are
+    off by default and set by ``configs/toy_v2.json``."""
 
     form: str = "x0"  # Eq. (1), x0-reconstruction (official); "eps" classic SDS; "ism" Interval Score Matching
     guidance_scale: float = 50.0  # CFG scale s (official MVDream: 50)
@@ -55,6 +56,13 @@ class SDSConfig:
     # (t_min 0.98 -> 0.02, t_max 0.98 -> 0.5 over the first 16 % of the steps, :mod:`artdeco_lite.schedules`)
     ism_interval: float = 0.08  # ism only: s = t - 0.08 T (LucidDreamer delta_t = 80 of 1000)
     ism_inversion_steps: int = 2  # ism only: unconditional DDIM steps from the render to x_s (LucidDreamer <= 5)
+    normal_weight: float = 0.0  # DEPARTURE (issue 28), 0 = off = the paper, which distils albedo renders only: the
+    # weight of a second SDS term, of the same form, on the camera-space normal map (render(normals=True)) with the
+    # prior's "normal" kind (a prior that learned normal maps, the toy prior v2): an albedo render shows a groove
+    # only where it changes the silhouette (0.5 % of the pixels for plank joints), a normal map on 17 %. Its
+    # gradient reaches the density alone (normals depend on density only)
+    normal_every: int = 1  # with normal_weight > 0: the normal term on the steps where step % normal_every == 0
+    # (1 = every step; 2 = every other step, half its prior calls)
 
     def __post_init__(self):
         check_types(self, {"t_range": tuple}, optional=("t_range",))
@@ -71,6 +79,10 @@ class SDSConfig:
                 fail(self, "t_range", "must be None or two numbers (t_min, t_max)")
             if len(self.t_range) != 2 or not 0.0 < self.t_range[0] <= self.t_range[1] < 1.0:
                 fail(self, "t_range", "must be None or (t_min, t_max) with 0 < t_min <= t_max < 1")
+        if not self.normal_weight >= 0:
+            fail(self, "normal_weight", "must be >= 0 (0 = off: SDS on albedo renders only, the paper)")
+        if self.normal_every < 1:
+            fail(self, "normal_every", "must be a positive integer")
         if not 0.0 < self.ism_interval < 1.0 or self.ism_inversion_steps < 1:
             raise ValueError(f"SDSConfig.ism_interval must lie in (0, 1) and ism_inversion_steps be >= 1; got "
                              f"{self.ism_interval}, {self.ism_inversion_steps}")

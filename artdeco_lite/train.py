@@ -19,6 +19,12 @@ a fixed 64^2 render (official: 64^2 -> 128^2 -> 256^2), one camera group per ste
 a white background instead of the official view-direction MLP (the random-colour half is the same), both stages
 in one call with one optimiser (the official code runs two jobs; its stage 2 cannot run as published because
 ``voxel_grid.py`` sets ``training = False`` before loading the training shapes), no normal-smoothness loss.
+
+Geometry v2 (issue 28), off by default, on in ``configs/toy_v2.json``: ``sds.normal_weight > 0`` also renders the
+camera-space normal map (``render(normals=True)``) and adds ``normal_weight * L_SDS(normal map)`` with the prior's
+"normal" kind (DEPARTURE: the paper distils albedo renders only; the gradient of that term reaches G_d alone);
+``zoom_p > 0`` makes some camera groups zoom-in groups (:func:`artdeco_lite.cameras.sample_zoom_group`), whose fovy and
+look-at the prior reads through its view condition. Both need a prior that has learned them (the toy prior v2).
 """
 from __future__ import annotations
 
@@ -30,7 +36,8 @@ import numpy as np
 import torch
 
 from . import distributed
-from .cameras import sample_camera_groups
+from .cameras import (Cameras, sample_camera_group, sample_camera_groups, sample_zoom_group, surface_points,
+                      view_condition)
 from .checkpointing import check_resumable
 from .guidance import Guidance
 from .losses import MaskLossConfig, mask_loss, sds_loss, total_loss
@@ -42,7 +49,8 @@ from .train_config import TrainConfig, dotted
 from .voxels import upsample_nearest_t, validate_voxels
 
 __all__ = ["TrainConfig", "TrainResult", "StepOutput", "TrainingShapes", "TrainingInterrupted", "train_detailizer",
-           "train_step", "render_losses", "coarse_target", "save_preview", "use_bf16_for", "make_optimizer"]
+           "train_step", "render_losses", "coarse_target", "save_preview", "use_bf16_for", "make_optimizer",
+           "sample_cameras", "check_guidance"]
 logger = logging.getLogger(__name__)
 
 
@@ -61,29 +69,69 @@ def coarse_target(v: torch.Tensor, mask: torch.Tensor, cfg: MaskLossConfig) -> t
     return upsample_nearest_t(v, mask.shape[-1] // v.shape[-1]) if cfg.target == "coarse" else mask
 
 
+def check_guidance(cfg: TrainConfig, guidance: Guidance) -> None:
+    """The geometry-v2 fields need a prior that has learned them: normal SDS its "normal" render kind, zoom-in groups
+    its view condition (a real MVDream has neither). A one-line ValueError otherwise."""
+    if cfg.sds.normal_weight > 0 and "normal" not in guidance.render_kinds:
+        raise ValueError(f"sds.normal_weight = {cfg.sds.normal_weight} needs a prior that has learned normal maps; "
+                         f"this one ({type(guidance).__name__}) has the render kinds {guidance.render_kinds} "
+                         "(train the toy prior v2: scripts/train_toy_prior.py --kinds albedo,normal)")
+    if cfg.zoom_p > 0 and not guidance.view_condition:
+        raise ValueError(f"zoom_p = {cfg.zoom_p} needs a prior with a view condition (fovy, look-at); this one "
+                         f"({type(guidance).__name__}) has none (the toy prior v2: --view-condition)")
+
+
+def sample_cameras(cfg: TrainConfig, num_views: int, target: torch.Tensor, gen: torch.Generator) -> Cameras:
+    """Step 3's ``cfg.n_groups`` camera groups: official MVDream groups, each a zoom-in group with probability
+    ``cfg.zoom_p`` around a random surface voxel of ``target`` (1, 1, K, K, K) (``zoom_p = 0``: exactly
+    :func:`~artdeco_lite.cameras.sample_camera_groups`, the same draws)."""
+    if cfg.zoom_p == 0:
+        return sample_camera_groups(gen, cfg.n_groups, n_views=num_views)
+    groups, pts = [], None
+    for _ in range(cfg.n_groups):
+        if float(torch.rand((), generator=gen)) < cfg.zoom_p:
+            pts = surface_points(target[0, 0].detach().cpu() > 0.5) if pts is None else pts
+            look_at = pts[int(torch.randint(len(pts), (), generator=gen))]
+            groups.append(sample_zoom_group(gen, look_at, num_views, cfg.zoom_range))
+        else:
+            groups.append(sample_camera_group(gen, num_views))
+    return Cameras.cat(groups)
+
+
 def render_losses(density, albedo, occupancy, target, guidance: Guidance, cond, cfg: TrainConfig,
                   sched: CurriculumSchedules, step: int, gen: torch.Generator):
     """Steps 3-5 of a training step for one shape's fields.
 
     density (1,1,K,K,K), albedo (1,3,K,K,K), occupancy (1,1,K,K,K) = where density may be non-zero (v_m),
     target (1,1,K,K,K) binary coarse grid. Returns (loss, info dict, rgb (N,3,H,W), opacity, coarse opacity).
+    With ``cfg.sds.normal_weight > 0`` (on this step: ``step % normal_every == 0``) the loss has the normal-map SDS
+    term too and ``info`` its ``sds_normal`` and ``t_normal``.
     """
-    cams = sample_camera_groups(gen, cfg.n_groups, n_views=guidance.num_views)
+    check_guidance(cfg, guidance)
+    cams = sample_cameras(cfg, guidance.num_views, target, gen)
     white = torch.ones(3)
     bg = torch.rand(3, generator=gen) if float(torch.rand((), generator=gen)) < cfg.random_background_p else white
     H = W = cfg.render_size
+    normal_step = cfg.sds.normal_weight > 0 and step % cfg.sds.normal_every == 0
     out = render(density, albedo, cams, H, W, n_samples=cfg.n_samples, stratified=True, generator=gen,
-                 background=bg, occupancy=occupancy)
+                 background=bg, occupancy=occupancy, normals=normal_step)  # normal map on white
     with torch.no_grad():
         m_hat = render_coarse_opacity(target, cams, H, W, n_samples=cfg.n_samples)
     t_min, t_max = cfg.sds.t_range if cfg.sds.t_range is not None else sched.t_range(step)
     lam = cfg.mask_loss.lambda_reg_scale * sched.lambda_reg(step)  # scale: the lambda_reg ablation (Table 2)
-    sds = sds_loss(guidance, out.rgb, cond, cams.c2w.to(out.rgb.device), cfg.sds, (t_min, t_max), gen)  # Eq. (1)
+    view = view_condition(cams).to(out.rgb.device) if guidance.view_condition else None  # (N, 4) fovy, look-at
+    c2w = cams.c2w.to(out.rgb.device)
+    sds = sds_loss(guidance.conditioned("albedo", view), out.rgb, cond, c2w, cfg.sds, (t_min, t_max), gen)  # Eq. (1)
     reg = mask_loss(out.opacity, m_hat, cfg.mask_loss.outside_weight)  # Eq. (2)
     loss = total_loss(sds.loss, reg, lam)  # Eq. (3)
-    info = {"step": step, "stage": sched.stage(step), "loss": float(loss.detach()), "sds": float(sds.loss.detach()),
+    info = {"step": step, "stage": sched.stage(step), "loss": None, "sds": float(sds.loss.detach()),
             "reg": float(reg.detach()), "lambda_reg": lam, "t_min": t_min, "t_max": t_max, "t": sds.t.tolist(),
             "grad_norm": sds.grad_norm}
+    if normal_step:  # DEPARTURE (issue 28): Eq. (1) on the normal map too, same t range, the prior's normal kind
+        sds_n = sds_loss(guidance.conditioned("normal", view), out.normal, cond, c2w, cfg.sds, (t_min, t_max), gen)
+        loss = loss + cfg.sds.normal_weight * sds_n.loss
+        info.update(sds_normal=float(sds_n.loss.detach()), t_normal=sds_n.t.tolist())
+    info["loss"] = float(loss.detach())
     return loss, info, out.rgb.detach(), out.opacity.detach(), m_hat
 
 

@@ -90,6 +90,11 @@ class TrainConfig:
     render_size: int = 64  # SCALE: H = W of the renders (official 64 -> 128 -> 256); the prior resizes
     n_samples: int = 64  # SCALE: samples per ray through the [-1,1]^3 box (official ~2.3 per 128^3 voxel: 256)
     n_groups: int = 1  # SCALE: camera groups of num_views views per step (official batch 8 = 2 groups of 4)
+    zoom_p: float = 0.0  # DEPARTURE (issue 28), 0 = off = the paper: probability that a step's camera group is a
+    # zoom-in group (cameras.sample_zoom_group: 2-3x narrower fovy around a random surface voxel of the coarse
+    # shape), so the prior's 32 px see the fine voxels its 2x2-averaged full views hide; needs a prior with a view
+    # condition (the toy prior v2)
+    zoom_range: tuple[float, float] = (2.0, 3.0)  # zoom factor range of those groups (tan(fovy / 2) / z)
     random_background_p: float = 0.5  # probability of one random background colour per step, else white (official)
     seed: int = 0  # seeds the run's generator (cameras, shapes, jitter, t, noise) and the network init
     device: str = "cpu"  # "cpu", "cuda[:i]" or "auto" (CUDA where torch sees a GPU, else the CPU; see torch_device)
@@ -129,6 +134,13 @@ class TrainConfig:
             fail(self, "stage1_fraction", "must lie in [0, 1]")
         if not 0.0 <= self.random_background_p <= 1.0:
             fail(self, "random_background_p", "must lie in [0, 1]")
+        if not 0.0 <= self.zoom_p <= 1.0:
+            fail(self, "zoom_p", "must lie in [0, 1] (0 = off, the paper)")
+        self.zoom_range = tuple(self.zoom_range)
+        if len(self.zoom_range) != 2 or not all(isinstance(z, (int, float)) for z in self.zoom_range) or \
+                not 1.0 <= self.zoom_range[0] <= self.zoom_range[1]:
+            fail(self, "zoom_range", "must be two numbers 1 <= low <= high")
+        self.zoom_range = tuple(float(z) for z in self.zoom_range)
         if self.categories is not None:
             if not self.categories or not all(isinstance(c, str) for c in self.categories):
                 fail(self, "categories", "must be a list of category names, at least one (or None)")
@@ -242,17 +254,19 @@ PRESETS_DIR = Path(__file__).resolve().parent / "configs"  # named presets shipp
 
 
 def preset_names() -> list[str]:
-    """The shipped presets: ``toy`` (how data/checkpoints were trained) and ``paper`` (the official scale)."""
+    """The shipped presets: ``toy`` (how data/checkpoints were trained), ``toy_v2`` (toy + the geometry-v2 fields,
+    for the next retrain with the toy prior v2) and ``paper`` (the official scale)."""
     return sorted(p.stem for p in PRESETS_DIR.glob("*.json"))
 
 
-def load_config(name_or_path) -> dict:
+def load_config(name_or_path, _seen: tuple = ()) -> dict:
     """A preset name (:func:`preset_names`) or a JSON file of TrainConfig fields -> the dict, comments dropped.
 
     The file is one JSON object, nested by section or flat (the older form); keys starting with ``_`` are
     comments. A run folder's ``config.json`` (written by every run, :mod:`artdeco_lite.runlog`) is such a file.
-    ``TrainConfig.preset("toy", steps=50)`` applies overrides on top. Unknown fields and unreadable files are
-    one-line ValueErrors naming the file.
+    ``TrainConfig.preset("toy", steps=50)`` applies overrides on top. A file with ``"extends": "<preset or file>"``
+    is that config with the file's fields on top, section by section (``configs/toy_v2.json`` extends ``toy``).
+    Unknown fields and unreadable files are one-line ValueErrors naming the file.
     """
     s = os.fspath(name_or_path)
     p = PRESETS_DIR / f"{s}.json" if s in preset_names() else Path(s).expanduser()
@@ -264,9 +278,17 @@ def load_config(name_or_path) -> dict:
         raise ValueError(f"{p} is not a readable JSON config ({type(e).__name__}: {e})") from None
     if not isinstance(data, dict):
         raise ValueError(f"{p} must hold one JSON object of TrainConfig fields; got {type(data).__name__}")
+    base = data.pop("extends", None)
     try:
         dotted(data)
     except ValueError as e:
         raise ValueError(f"{p}: {e}") from None
-    return {k: ({s: x for s, x in v.items() if not s.startswith("_")} if isinstance(v, dict) else v)
-            for k, v in data.items() if not k.startswith("_")}
+    own = {k: ({s: x for s, x in v.items() if not s.startswith("_")} if isinstance(v, dict) else v)
+           for k, v in data.items() if not k.startswith("_")}
+    if base is None:
+        return own
+    if not isinstance(base, str) or p.resolve() in _seen:
+        raise ValueError(f"{p}: 'extends' must name another preset or JSON file, without a loop; got {base!r}")
+    parent = load_config(base if base in preset_names() else p.parent / base, _seen + (p.resolve(),))
+    return {**parent, **{k: ({**parent[k], **v} if isinstance(v, dict) and isinstance(parent.get(k), dict) else v)
+                         for k, v in own.items()}}

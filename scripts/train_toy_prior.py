@@ -5,6 +5,13 @@
     python scripts/train_toy_prior.py --seed 0 --steps 8000 --num-views 1      # single-view ablation prior
     python scripts/train_toy_prior.py --init data/toy_prior/toy_prior.pt --seed 1 --steps 5890 --threads 2 \
         --out outputs/prior_long/toy_prior.pt                                  # train the shipped prior on
+    python scripts/train_toy_prior.py --data outputs/toyworld_v2/train.npz --kinds albedo,normal \
+        --view-condition --init data/toy_prior/toy_prior.pt --out outputs/toy_prior_v2/toy_prior_v2.pt   # v2
+
+The **v2 prior** (issue 28) learns albedo renders and camera-space normal maps (``--kinds albedo,normal``: a
+render-kind embedding) and zoom-in views (``--view-condition``: each view's fovy and look-at) from a version-2
+toy world (``scripts/make_toy_world.py --version 2``); ``--init`` may start it from the v1 prior's weights (its new,
+zero-initialised modules then predict exactly what v1 does at step 0).
 
 Objective (DDPM, Ho et al. 2020; MVDream §3): ``|| eps - eps_theta(alpha_t x0 + sigma_t eps, t, y, c) ||^2``
 with one t per 4-view group (the views are denoised jointly), the prompt replaced by the null prompt with
@@ -37,7 +44,7 @@ from pathlib import Path
 import torch
 
 from artdeco_lite.checkpointing import atomic_torch_save, capture_rng_state, load_checkpoint, restore_rng_state
-from artdeco_lite.toy.prior_training import train_step, world_tensors
+from artdeco_lite.toy.prior_training import PriorData, init_from, train_step, world_data
 from artdeco_lite.toy.text import Tokenizer
 from artdeco_lite.toy.toy_prior import DEFAULT_PRIOR_PATH, ToyMVDiffusion, ToyPriorConfig, sample_checksum
 from artdeco_lite.toy.toyworld import load_toy_world
@@ -70,6 +77,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--num-views", type=int, default=4, help="4 = multi-view prior, 1 = single-view ablation")
     ap.add_argument("--camera", choices=("auto", "on", "off"), default="auto",
                     help="camera conditioning; auto = on for multi-view, off for single-view (like SD)")
+    ap.add_argument("--kinds", default="albedo", help="render kinds to learn: albedo (v1) or albedo,normal (v2, "
+                    "needs a --version 2 toy world)")
+    ap.add_argument("--view-condition", action="store_true", help="v2: condition on each view's fovy and look-at "
+                    "point (zoom-in groups)")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (see the docstring)")
     ap.add_argument("--max-minutes", type=float, default=60.0, help="wall-clock budget; checkpoint and stop")
     ap.add_argument("--ckpt-every", type=int, default=200, help="checkpoint period (steps)")
@@ -78,15 +89,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def load_data(path: Path, num_views: int):
-    """-> x0 (G, V, 3, S, S) in [-1, 1], c2w (G, V, 4, 4), token ids (G, L) (V = 1: views become groups)."""
+def load_data(path: Path, num_views: int, kinds=("albedo",), view_condition: bool = False) -> PriorData:
+    """-> PriorData: x0 (G, V, 3, S, S) in [-1, 1], c2w (G, V, 4, 4), token ids (G, L) (V = 1: views become groups);
+    v2: the groups once per kind, with kind and view (prior_training.world_data)."""
     if not path.exists():
         out = path.parent
         print(f"[train_toy_prior] no toy world at {path}; generating it into {out} (scripts/make_toy_world.py)")
         subprocess.run([sys.executable, str(ROOT / "scripts" / "make_toy_world.py"), "--seed", "0", "--out", str(out)],
                        check=True)  # train + heldout splits (heldout: the end-of-run evaluation)
     try:
-        return world_tensors(load_toy_world(path), num_views)
+        return world_data(load_toy_world(path), num_views, kinds, view_condition)
     except ValueError as exc:
         raise SystemExit(str(exc).replace("num_views", "--num-views"))
 
@@ -102,22 +114,32 @@ def lr_at(step: int, args) -> float:
 
 
 @torch.no_grad()
-def evaluate(model, x0, c2w, ids, max_groups: int = 48, seed: int = 1234) -> dict:
+def evaluate(model, data: PriorData, max_groups: int = 48, seed: int = 1234) -> dict:
     """Denoising eps-MSE at fixed t with the true prompt vs the null prompt (fixed noise, EMA weights).
 
     ``null - text`` > 0 means the prompt helps denoising, i.e. the prior *uses* the text (what SDS relies on).
+    v1: ``{t: {"text", "null"}}``; v2: ``{kind: {t: ...}}``, ``max_groups`` groups per kind.
     """
+    if data.kind is None:
+        return _evaluate(model, data, max_groups, seed)
+    return {name: _evaluate(model, data.take(data.kind == i), max_groups, seed)
+            for i, name in enumerate(model.config.kinds)}
+
+
+def _evaluate(model, data: PriorData, max_groups: int, seed: int) -> dict:
     gen = torch.Generator().manual_seed(seed)
-    idx = torch.randperm(len(x0), generator=gen)[:max_groups]
-    x, c, tok = x0[idx], c2w[idx], ids[idx]
-    v = x.shape[1]
-    x, c, tok = x.flatten(0, 1), c.flatten(0, 1), tok.repeat_interleave(v, 0)
+    d = data.take(torch.randperm(len(data.x0), generator=gen)[:max_groups])
+    v = d.x0.shape[1]
+    x, c, tok = d.x0.flatten(0, 1), d.c2w.flatten(0, 1), d.ids.repeat_interleave(v, 0)
+    extra = {} if d.kind is None else {"kind": d.kind.repeat_interleave(v)}
+    if d.view is not None:
+        extra["view"] = d.view.flatten(0, 1)
     out = {}
     for t in (100, 300, 500, 700, 900):
         tt = torch.full((len(x),), t, dtype=torch.long)
         eps = torch.randn(x.shape, generator=gen)
         xt = model.schedule.add_noise(x, eps, tt)
-        mse = [(model.predict_noise(xt, tt, cond, c) - eps).pow(2).mean().item()
+        mse = [(model.predict_noise(xt, tt, cond, c, **extra) - eps).pow(2).mean().item()
                for cond in (tok, torch.zeros_like(tok))]
         out[str(t)] = {"text": round(mse[0], 5), "null": round(mse[1], 5)}
     return out
@@ -140,9 +162,10 @@ def main(argv=None) -> None:
         raise SystemExit("--resume continues a checkpoint, --init starts from an exported prior: give one of them")
     torch.manual_seed(args.seed)
     gen = torch.Generator().manual_seed(args.seed)
-    x0, c2w, ids = load_data(Path(args.data), args.num_views)
+    kinds = tuple(args.kinds.split(","))
     model = ToyMVDiffusion(ToyPriorConfig(vocab_size=Tokenizer().vocab_size, num_views=args.num_views,
-                                          use_camera=use_camera))
+                                          use_camera=use_camera, kinds=kinds, view_condition=args.view_condition))
+    data = load_data(Path(args.data), args.num_views, kinds, args.view_condition)
     model.train()
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, betas=(0.9, 0.99), weight_decay=args.weight_decay)
     ema = {k: p.detach().clone() for k, p in model.net.named_parameters()}
@@ -156,14 +179,14 @@ def main(argv=None) -> None:
         restore_rng_state(state["rng"], gen)
         print(f"[train_toy_prior] resumed {ckpt} at step {step}")
     elif args.init:  # not combined with --resume (refused above)
-        start = ToyMVDiffusion.load(args.init)
-        if start.config != model.config:
-            raise SystemExit(f"--init {args.init}: its config {start.config} differs from this run's {model.config}")
-        model.net.load_state_dict({k: v.float() for k, v in start.net.state_dict().items()})
+        try:
+            new = init_from(model, args.init)  # v1 -> v2: the new zero-initialised modules keep their init
+        except ValueError as exc:
+            raise SystemExit(f"--init {exc}")
         ema = {k: p.detach().clone() for k, p in model.net.named_parameters()}
-        print(f"[train_toy_prior] initialised from {args.init} (its metadata: {start.meta.get('steps', '?')} steps)")
+        print(f"[train_toy_prior] initialised from {args.init}" + (f" (new: {', '.join(new)})" if new else ""))
     n_params = sum(p.numel() for p in model.parameters())
-    print(f"[train_toy_prior] {len(x0)} groups x {x0.shape[1]} views, {n_params / 1e6:.2f}M parameters, "
+    print(f"[train_toy_prior] {len(data.x0)} groups x {data.x0.shape[1]} views, {n_params / 1e6:.2f}M parameters, "
           f"{args.steps} steps x {args.batch_groups} groups")
 
     def save_ckpt():
@@ -183,8 +206,8 @@ def main(argv=None) -> None:
             break
         for group in opt.param_groups:
             group["lr"] = lr_at(step, args)
-        idx = torch.randint(0, len(x0), (args.batch_groups,), generator=gen)
-        loss = train_step(model, ema, opt, (x0[idx], c2w[idx], ids[idx]), gen, args.p_uncond,
+        idx = torch.randint(0, len(data.x0), (args.batch_groups,), generator=gen)
+        loss = train_step(model, ema, opt, data.take(idx), gen, args.p_uncond,
                           ema_decay=min(args.ema, (1 + step) / (10 + step)))
         smooth = loss if smooth is None else 0.98 * smooth + 0.02 * loss
         step += 1
@@ -216,9 +239,11 @@ def main(argv=None) -> None:
     final = ToyMVDiffusion.load(out).eval()  # what ships (float16-rounded weights)
     heldout = Path(args.data).with_name("heldout.npz")
     if heldout.exists():  # coarse test-split shapes the prior never saw
-        meta["eval_heldout"] = evaluate(final, *load_data(heldout, args.num_views))
-        print("[train_toy_prior] held-out eps-MSE by t (text / null prompt): " +
-              ", ".join(f"{t}: {d['text']:.4f} / {d['null']:.4f}" for t, d in meta["eval_heldout"].items()))
+        meta["eval_heldout"] = evaluate(final, load_data(heldout, args.num_views, kinds, args.view_condition))
+        per_kind = meta["eval_heldout"] if len(kinds) > 1 else {"albedo": meta["eval_heldout"]}
+        for kind, res in per_kind.items():
+            print(f"[train_toy_prior] held-out eps-MSE by t ({kind}; text / null prompt): " +
+                  ", ".join(f"{t}: {d['text']:.4f} / {d['null']:.4f}" for t, d in res.items()))
         final.save(out, half=True, **meta)
         final = ToyMVDiffusion.load(out).eval()
     checksum = sample_checksum(final)
@@ -234,26 +259,32 @@ def main(argv=None) -> None:
 
 
 def write_sample_grid(model, path: Path, gen_seed: int = 0, guidance_scale: float = 5.0) -> None:
-    """DDIM samples: one 4-view group for each style (category chair) -> PNG."""
+    """DDIM samples: one 4-view group for each style (category chair) and render kind -> PNG."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from artdeco_lite.cameras import canonical_views
+    from artdeco_lite.cameras import canonical_views, view_condition
     from artdeco_lite.sampling import ddim_sample
     from artdeco_lite.toy.styles import STYLES
 
     prompts = [f"a {s} chair" for s in STYLES]
     v = model.num_views
-    cams = canonical_views(distance=2.0).c2w[:v].repeat(len(prompts), 1, 1)
-    imgs = ddim_sample(model, prompts, cams, guidance_scale=guidance_scale,
-                       generator=torch.Generator().manual_seed(gen_seed))
-    fig, axes = plt.subplots(len(prompts), v, figsize=(1.3 * v, 1.3 * len(prompts)), squeeze=False)
-    for i, ax in enumerate(axes.flat):
-        ax.imshow(imgs[i].permute(1, 2, 0).numpy())
-        ax.set_xticks([]), ax.set_yticks([])
-        if i % v == 0:
-            ax.set_ylabel(prompts[i // v].replace("a ", "", 1), fontsize=7)
+    views = canonical_views(distance=2.0)[:v]
+    cams, view = views.c2w.repeat(len(prompts), 1, 1), view_condition(views).repeat(len(prompts), 1)
+    imgs = {kind: ddim_sample(model.conditioned(kind, view), prompts, cams, guidance_scale=guidance_scale,
+                              generator=torch.Generator().manual_seed(gen_seed)) for kind in model.render_kinds}
+    cols = v * len(imgs)
+    fig, axes = plt.subplots(len(prompts), cols, figsize=(1.3 * cols, 1.3 * len(prompts)), squeeze=False)
+    for j, (kind, im) in enumerate(imgs.items()):
+        for i in range(len(im)):
+            ax = axes[i // v, j * v + i % v]
+            ax.imshow(im[i].permute(1, 2, 0).numpy())
+            ax.set_xticks([]), ax.set_yticks([])
+            if i % v == 0 and j == 0:
+                ax.set_ylabel(prompts[i // v].replace("a ", "", 1), fontsize=7)
+            if i < v:
+                ax.set_title(kind, fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
