@@ -6,7 +6,8 @@ import torch
 
 from artdeco_lite.cameras import (Cameras, canonical_views, cameras_from_spherical, get_rays, intrinsics,
                                   look_at_c2w, mvdream_camera_condition, orbit_cameras, project_points,
-                                  sample_camera_group, sample_camera_groups)
+                                  sample_camera_group, sample_camera_groups, sample_zoom_group, surface_points,
+                                  view_condition)
 
 
 def gen(seed=0):
@@ -134,3 +135,44 @@ def test_bad_input_raises():
         sample_camera_group(gen(), n_views=0)
     with pytest.raises(ValueError, match="low <= high"):
         sample_camera_group(gen(), elevation_range=(30, 0))
+
+
+# ------------------------------------------------------------------ zoom-in groups (geometry v2, issue 28)
+def test_zoom_group_keeps_the_eyes_narrows_the_fovy_and_centres_the_point():
+    point = torch.tensor([0.3, -0.2, 0.1])
+    base = sample_camera_group(gen(5))
+    z = sample_zoom_group(gen(5), point, zoom_range=(2.0, 3.0))  # same draws first: the same eyes and fovy
+    assert len(z) == 4 and torch.allclose(z.positions, base.positions)
+    ratio = torch.tan(base.fovy / 2) / torch.tan(z.fovy / 2)
+    assert torch.allclose(ratio, ratio[0].expand(4)) and 2.0 <= float(ratio[0]) <= 3.0  # one zoom per group
+    assert torch.equal(z.look_at, point.expand(4, 3))
+    uv = project_points(z, point[None], 32, 32)[:, 0]
+    assert torch.allclose(uv, torch.full_like(uv, 16.0), atol=1e-3)  # the point is at every view's centre
+    d = torch.diff(z.azimuth) % 360
+    assert torch.allclose(d, torch.full_like(d, 90.0))  # MVDream's layout kept
+    vc = view_condition(z)
+    assert vc.shape == (4, 4) and torch.equal(vc[:, 0], z.fovy) and torch.equal(vc[:, 1:], z.look_at)
+    with pytest.raises(ValueError, match="zoom_range"):
+        sample_zoom_group(gen(), point, zoom_range=(0.5, 2.0))
+
+
+def test_look_at_survives_indexing_concatenation_and_defaults_to_the_origin():
+    plain, zoom = sample_camera_group(gen(1)), sample_zoom_group(gen(2), torch.tensor([0.5, 0.0, 0.0]))
+    assert plain.look_at is None and torch.equal(view_condition(plain)[:, 1:], torch.zeros(4, 3))
+    both = Cameras.cat([plain, zoom])
+    assert torch.equal(both.look_at[:4], torch.zeros(4, 3)) and torch.equal(both.look_at[4:], zoom.look_at)
+    assert torch.equal(both[5].look_at, zoom.look_at[1:2]) and both.to("cpu").look_at is not None
+    with pytest.raises(ValueError, match="look_at"):
+        Cameras(plain.c2w, plain.fovy, plain.elevation, plain.azimuth, plain.distance, torch.zeros(3, 3))
+
+
+def test_surface_points_are_the_shell_of_a_cube():
+    v = torch.zeros(8, 8, 8, dtype=torch.bool)
+    v[2:6, 2:6, 2:6] = True
+    pts = surface_points(v)
+    assert pts.shape == (64 - 8, 3)  # the 2^3 inner voxels are not surface
+    assert float(pts.abs().max()) == 0.375 and float(pts.abs().min()) == 0.125  # centres -1 + (i + 0.5) / 4
+    full = surface_points(torch.ones(4, 4, 4, dtype=torch.bool))
+    assert len(full) == 56  # outside the grid counts as empty: the full grid's border is surface
+    with pytest.raises(ValueError, match="non-empty"):
+        surface_points(torch.zeros(4, 4, 4, dtype=torch.bool))

@@ -1,6 +1,7 @@
 """Tests of the toy multi-view prior (artdeco_lite.toy.toy_prior) and the schedule it is trained with."""
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -196,22 +197,26 @@ def test_sample_checksum_is_deterministic():
 
 
 # ------------------------------------------------------------------ the training script
-def _tiny_world(path):
+def _tiny_world(path, version: int = 1):
+    """A random 4-group world at the prior's 32 px (version 2: with random normal maps and two zoom-in groups)."""
     import numpy as np
 
     from artdeco_lite.toy.toyworld import ToyWorld, save_toy_world
 
     rng = np.random.default_rng(0)
     g = 4
+    v2 = {} if version == 1 else dict(normals=rng.integers(0, 256, (g, 4, 32, 32, 3), dtype=np.uint8),
+                                      look_at=np.repeat([[0.0] * 3, [0.0] * 3, [0.2] * 3, [-0.3] * 3], 4, 0).reshape(
+                                          g, 4, 3).astype(np.float32), zoomed=np.array([False, False, True, True]))
     world = ToyWorld(images=rng.integers(0, 256, (g, 4, 32, 32, 3), dtype=np.uint8),
                      opacity=np.full((g, 4, 32, 32), 255, np.uint8),
                      c2w=np.repeat(canonical_views().c2w.numpy()[None], g, 0), fovy=np.full((g, 4), 0.7, np.float32),
                      prompts=np.array(["a brick chair", "a mossy cake"] * 2), styles=np.array(["brick", "mossy"] * 2),
-                     categories=np.array(["chair", "cake"] * 2), coarse=np.zeros((g, 4, 4, 4), bool))
+                     categories=np.array(["chair", "cake"] * 2), coarse=np.zeros((g, 4, 4, 4), bool), **v2)
     return save_toy_world(world, path)
 
 
-def test_training_script_exports_and_resumes_bit_identically(tmp_path):
+def _script():
     import importlib.util
     from pathlib import Path
 
@@ -219,6 +224,11 @@ def test_training_script_exports_and_resumes_bit_identically(tmp_path):
         "train_toy_prior", Path(__file__).resolve().parent.parent / "scripts" / "train_toy_prior.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
+    return script
+
+
+def test_training_script_exports_and_resumes_bit_identically(tmp_path):
+    script = _script()
     data = _tiny_world(tmp_path / "world.npz")
     common = ["--data", str(data), "--batch-groups", "2", "--warmup", "2", "--no-progress", "--no-samples"]
     threads = torch.get_num_threads()
@@ -235,3 +245,103 @@ def test_training_script_exports_and_resumes_bit_identically(tmp_path):
     prior = load_toy_prior(tmp_path / "a.pt")
     assert prior.meta["steps"] == 3 and "train_toy_prior.py" in prior.meta["command"]
     assert (tmp_path / "a_checksum.json").is_file()
+
+
+# ------------------------------------------------------------------ v2 (issue 28): render kinds and the view condition
+V2 = dict(kinds=("albedo", "normal"), view_condition=True)
+
+
+def test_v1_weights_predict_as_before_through_every_new_path():
+    """The shipped (v1) prior: kind="albedo" and conditioned() change nothing; a v2 network initialised from it
+    (zero-initialised kind embedding and view MLP) predicts bit-identically, for either kind and any view."""
+    from artdeco_lite.cameras import view_condition
+    from artdeco_lite.toy.prior_training import init_from
+
+    if not DEFAULT_PRIOR_PATH.is_file():
+        pytest.skip("no shipped toy prior")
+    v1 = load_toy_prior()
+    assert v1.render_kinds == ("albedo",) and not v1.view_condition
+    x, t, c2w = inputs()
+    ids = v1.encode_prompt(["a brick chair"] * 8)
+    with torch.no_grad():
+        ref = v1.predict_noise(x, t, ids, c2w)
+        assert torch.equal(v1.predict_noise(x, t, ids, c2w, kind="albedo"), ref)
+        view = view_condition(canonical_views()).repeat(2, 1)
+        assert v1.conditioned("albedo", view) is v1
+        v2 = ToyMVDiffusion(ToyPriorConfig(**{**dataclasses.asdict(v1.config), **V2}))
+        assert sorted(init_from(v2, DEFAULT_PRIOR_PATH)) == ["kind_embed.weight", "view_mlp.0.bias",
+                                                             "view_mlp.0.weight", "view_mlp.2.bias",
+                                                             "view_mlp.2.weight"]
+        v2.eval()
+        for kind in ("albedo", "normal"):
+            assert torch.equal(v2.predict_noise(x, t, ids, c2w, kind=kind, view=view + 0.3), ref)
+    with pytest.raises(ValueError, match="render kinds"):
+        v1.predict_noise(x, t, ids, c2w, kind="normal")
+    with pytest.raises(ValueError, match="render kinds"):
+        v1.conditioned("normal")
+    with pytest.raises(ValueError, match="view condition"):
+        v2.predict_noise(x, t, ids, c2w, kind="normal")
+
+
+def test_v2_kind_and_view_condition_the_prediction_and_pass_through_conditioned():
+    torch.manual_seed(0)
+    m = ToyMVDiffusion(ToyPriorConfig(vocab_size=Tokenizer().vocab_size, **SMALL, **V2))
+    with torch.no_grad():
+        for p in m.parameters():
+            p.add_(0.2 * torch.randn_like(p))
+    m.eval()
+    x, t, c2w = inputs()
+    ids = m.encode_prompt(["a brick chair"] * 8)
+    view = torch.tensor([[0.7, 0.0, 0.0, 0.0]]).repeat(8, 1)
+    with torch.no_grad():
+        a = m.predict_noise(x, t, ids, c2w, kind="albedo", view=view)
+        n = m.predict_noise(x, t, ids, c2w, kind="normal", view=view)
+        z = m.predict_noise(x, t, ids, c2w, kind="albedo", view=view + torch.tensor([0.0, 0.3, 0.1, 0.0]))
+        mixed = m.predict_noise(x, t, ids, c2w, kind=torch.tensor([0] * 4 + [1] * 4), view=view)  # one kind a group
+        wrapped = m.conditioned("normal", view).predict_noise_cfg(x, t, ids, c2w, 5.0)[0]
+    assert not torch.allclose(a, n) and not torch.allclose(a, z)
+    assert torch.allclose(mixed[:4], a[:4], atol=1e-6) and torch.allclose(mixed[4:], n[4:], atol=1e-6)
+    null = m.encode_prompt([""]).expand(8, -1)
+    expect = m.predict_noise(x, t, null, c2w, kind="normal", view=view) + 5.0 * (
+        n - m.predict_noise(x, t, null, c2w, kind="normal", view=view))
+    assert torch.allclose(wrapped, expect, atol=1e-5)  # CFG through the wrapper: kind and view on both halves
+
+
+def test_v2_prior_trains_on_a_tiny_v2_world_and_its_loss_decreases():
+    from artdeco_lite.toy.prior_training import quick_train, world_data
+    from artdeco_lite.toy.toyworld import ToyWorldConfig, make_toy_world
+
+    w = make_toy_world(ToyWorldConfig(groups_per_prompt=2, zoom_groups_per_prompt=1, size=16, render_res=16,
+                                      n_samples=32, styles=("brick",), categories=("chair",), seed=3, version=2))
+    cfg = ToyPriorConfig(vocab_size=Tokenizer().vocab_size, image_size=16, **SMALL, **V2)
+    data = world_data(w, 4, cfg.kinds, cfg.view_condition)
+    assert data.x0.shape == (6, 4, 3, 16, 16) and data.kind.tolist() == [0, 0, 0, 1, 1, 1]
+    assert data.view.shape == (6, 4, 4) and torch.equal(data.x0[3:], w.normals_float() * 2 - 1)
+    torch.manual_seed(0)
+    losses = quick_train(ToyMVDiffusion(cfg), data.x0, data.c2w, data.ids, steps=30, batch_groups=4, lr=3e-3,
+                         kind=data.kind, view=data.view)
+    assert sum(losses[-5:]) / 5 < 0.7 * sum(losses[:5]) / 5, losses
+
+
+def test_training_script_trains_a_v2_prior_from_v1_weights(tmp_path):
+    """--kinds albedo,normal --view-condition on a version-2 world, started (--init) from an exported v1 prior; the
+    held-out eps-MSE is reported per kind."""
+    script = _script()
+    v1_world, v2_world = _tiny_world(tmp_path / "v1" / "train.npz"), _tiny_world(tmp_path / "v2" / "train.npz", 2)
+    _tiny_world(tmp_path / "v2" / "heldout.npz", 2)
+    common = ["--batch-groups", "2", "--warmup", "2", "--no-progress", "--no-samples", "--steps", "1"]
+    threads = torch.get_num_threads()
+    try:
+        script.main(common + ["--data", str(v1_world), "--out", str(tmp_path / "v1.pt"),
+                              "--ckpt", str(tmp_path / "1.ckpt")])
+        script.main(common + ["--data", str(v2_world), "--kinds", "albedo,normal", "--view-condition", "--init",
+                              str(tmp_path / "v1.pt"), "--out", str(tmp_path / "v2.pt"),
+                              "--ckpt", str(tmp_path / "2.ckpt")])
+        with pytest.raises(SystemExit, match="normal maps"):
+            script.main(common + ["--data", str(v1_world), "--kinds", "albedo,normal", "--out", str(tmp_path / "x.pt"),
+                                  "--ckpt", str(tmp_path / "x.ckpt")])
+    finally:
+        torch.set_num_threads(threads)
+    v2 = load_toy_prior(tmp_path / "v2.pt")
+    assert v2.render_kinds == ("albedo", "normal") and v2.view_condition
+    assert set(v2.meta["eval_heldout"]) == {"albedo", "normal"} and "500" in v2.meta["eval_heldout"]["normal"]

@@ -84,3 +84,51 @@ def test_toy_world_renders_judge_only_distractors_with_plain_labels():
     w = make_toy_world(cfg)
     assert len(w) == 4  # distractors get no "piece of furniture" relabel: they have no prompt
     assert list(w.prompts) == ["a tiled chair"] * 2 + ["a tiled table"] * 2 and set(w.styles) == {"tiled"}
+
+
+# ------------------------------------------------------------------ version 2 (issue 28): normal maps, zoom-in groups
+@pytest.fixture(scope="module")
+def tiny_world_v2(tmp_path_factory):
+    cfg = ToyWorldConfig(groups_per_prompt=2, zoom_groups_per_prompt=2, size=16, render_res=16, n_samples=32,
+                         styles=("brick",), categories=("chair",), seed=3, version=2)
+    world = make_toy_world(cfg)
+    return cfg, world, save_toy_world(world, tmp_path_factory.mktemp("tw2") / "train.npz")
+
+
+def test_v2_normal_maps_are_white_outside_and_unit_camera_facing_normals_inside(tiny_world_v2):
+    _, w, _ = tiny_world_v2
+    assert w.normals.shape == w.images.shape and w.normals.dtype == np.uint8
+    n = w.normals_float()  # (G, V, 3, S, S) in [0, 1]
+    alpha = torch.from_numpy(w.opacity).float() / 255
+    empty, solid = alpha < 0.01, alpha > 0.99
+    assert empty.any() and solid.any()
+    assert torch.allclose(n.permute(0, 1, 3, 4, 2)[empty], torch.ones(3), atol=2 / 255)  # white background
+    unit = (2 * n - 1).permute(0, 1, 3, 4, 2)[solid]  # (P, 3) the normals of fully covered pixels
+    length = unit.norm(dim=-1)
+    assert length.max() <= 1.02 and length.median() > 0.95  # unit normals (edges average a few to less)
+    assert (unit[:, 2] > 0).float().mean() > 0.95  # camera space: the visible surfaces face the viewer (+z)
+
+
+def test_v2_zoom_groups_look_at_the_surface_with_a_narrower_fovy(tiny_world_v2):
+    cfg, w, _ = tiny_world_v2
+    assert len(w) == 4 and list(w.zoomed) == [False, False, True, True]  # groups_per_prompt then zoom-in groups
+    widest = np.tan(np.radians(60.0) / 2)  # the official fovy range's top
+    assert (np.tan(w.fovy[w.zoomed] / 2) <= widest / cfg.zoom_range[0] + 1e-6).all()
+    assert (w.look_at[~w.zoomed] == 0).all() and (np.abs(w.look_at[w.zoomed]) > 0).all()
+    assert (w.look_at[w.zoomed] == w.look_at[w.zoomed][:, :1]).all()  # one point per group
+    assert (np.abs(w.look_at) <= 1).all()
+
+
+def test_v2_roundtrip_and_v1_files_stay_as_they_were(tiny_world_v2, tiny_world):
+    _, w, path = tiny_world_v2
+    w2 = load_toy_world(path)
+    for name in ("images", "normals", "look_at", "zoomed", "fovy"):
+        np.testing.assert_array_equal(getattr(w2, name), getattr(w, name))
+    assert w2.meta["config"]["version"] == 2
+    _, v1, v1_path = tiny_world
+    assert v1.normals is None and v1.look_at is None and load_toy_world(v1_path).normals is None
+    assert "version" not in v1.meta["config"] and "zoom_range" not in v1.meta["config"]  # v1 meta as before
+    with pytest.raises(ValueError, match="no normal maps"):
+        v1.normals_float()
+    with pytest.raises(ValueError, match="version 2"):
+        ToyWorldConfig(zoom_groups_per_prompt=1)

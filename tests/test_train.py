@@ -1,5 +1,6 @@
 """The trainer (paper §3.4) and the per-shape baseline, on tiny configs with a Gaussian prior."""
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -326,3 +327,106 @@ def test_train_step_is_one_step_of_the_trainer():
     out = train_step(model, opt, data, g, g.encode_prompt([cfg.prompt]), cfg, sched, 0, gen)
     assert out.info["loss"] == ref.history[0]["loss"] and out.info["shape"] == -1
     assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), ref.detailizer.state_dict().values()))
+
+
+# ------------------------------------------------------------------ geometry v2 (issue 28): normal SDS, zoom groups
+class KindGaussian(GaussianGuidance):
+    """A Gaussian prior that has "learned" normal maps (mean: every pixel facing the camera, (0, 0, 1)) and reads a
+    view condition; it records the kind and view of every call."""
+
+    render_kinds, view_condition = ("albedo", "normal"), True
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.calls = []
+
+    def predict_noise(self, x_t, t, cond, c2w=None, kind="albedo", view=None):
+        self.calls.append((kind, view))
+        a, s = self.schedule.alpha_sigma(t, like=x_t)
+        mu = self.mean_for(cond).to(x_t) if kind == "albedo" else torch.tensor([0.0, 0.0, 1.0]).view(1, 3, 1, 1)
+        return s * (x_t - a * mu) / (a**2 * self.std**2 + s**2)
+
+
+def one_step(cfg, g, step=0):
+    from artdeco_lite.schedules import CurriculumSchedules
+    from artdeco_lite.train import make_optimizer, train_step, training_shapes
+
+    sched = CurriculumSchedules(cfg.steps, cfg.stage1_steps)
+    data = training_shapes(cfg, sched, SHAPES, simple_shape("chair", K8))
+    torch.manual_seed(cfg.seed)
+    model = Detailizer(cfg.detailizer).to(memory_format=torch.channels_last_3d)
+    opt, gen = make_optimizer(model, cfg), torch.Generator().manual_seed(cfg.seed)
+    return model, train_step(model, opt, data, g, g.encode_prompt([cfg.prompt]), cfg, sched, step, gen)
+
+
+def test_fields_off_the_step_is_the_one_before_geometry_v2():
+    """With the new fields at their defaults (off), train_step is the step of main@53ffdf0 (before they existed):
+    these numbers were printed by that commit's code for the same call (bit-identical there)."""
+    for step, loss, weights in ((0, 11489.67578125, 3364.184331953351), (3, 299.5004577636719, 3350.5467797645833)):
+        model, out = one_step(tiny(steps=4, stage1_fraction=0.5), prior(), step)
+        assert out.info["loss"] == pytest.approx(loss, rel=1e-6) and "sds_normal" not in out.info
+        assert sum(float(p.detach().double().abs().sum()) for p in model.parameters()) == pytest.approx(weights,
+                                                                                                       rel=1e-9)
+
+
+def test_normal_sds_reaches_the_density_net_only():
+    """The normal-map SDS term's gradient flows to G_d (normals depend on density only), never to G_a."""
+    from artdeco_lite.cameras import sample_camera_groups, view_condition
+
+    cfg = tiny(preset=None)
+    torch.manual_seed(0)
+    det, g = Detailizer(cfg.detailizer), KindGaussian({PROMPT: prior().mu[0]}, std=0.2)
+    v = torch.from_numpy(SHAPES[0].astype("float32"))[None, None]
+    f = det(v)
+    cams = sample_camera_groups(torch.Generator().manual_seed(0), 1)
+    out = render(f.density, f.albedo, cams, 16, 16, n_samples=24, occupancy=f.mask, normals=True)
+    sds = sds_loss(g.conditioned("normal", view_condition(cams)), out.normal, g.encode_prompt([PROMPT]), cams.c2w,
+                   SDSConfig(form="eps", guidance_scale=1.0), (0.2, 0.5), torch.Generator().manual_seed(1))
+    sds.loss.backward()
+    grad = lambda net: sum(float(p.grad.abs().sum()) for p in net.parameters() if p.grad is not None)  # noqa: E731
+    assert grad(det.G_d) > 0 and grad(det.G_a) == 0
+    assert {k for k, _ in g.calls} == {"normal"} and all(vw is not None and vw.shape[1] == 4 for _, vw in g.calls)
+
+
+def test_train_step_with_normal_sds_and_zoom_groups():
+    g = KindGaussian({PROMPT: prior().mu[0]}, std=0.2)
+    cfg = tiny(steps=4, stage1_fraction=0.5, **{"sds.normal_weight": 1.0, "sds.normal_every": 2, "zoom_p": 1.0})
+    _, out = one_step(cfg, g, step=0)
+    kinds = [k for k, _ in g.calls]
+    assert "normal" in kinds and "albedo" in kinds
+    assert out.info["sds_normal"] > 0 and len(out.info["t_normal"]) == 1
+    assert out.info["loss"] == pytest.approx(out.info["sds"] + out.info["lambda_reg"] * out.info["reg"] +
+                                             out.info["sds_normal"], rel=1e-5)
+    view = g.calls[-1][1]
+    assert view.shape[1] == 4 and (view[:, 1:].abs() > 0).all()  # zoom_p = 1: every group looks at a surface point
+    assert (torch.tan(view[:, 0] / 2) <= math.tan(math.radians(30)) / 2 + 1e-6).all()  # 2-3x narrower
+    g.calls.clear()
+    _, out = one_step(cfg, g, step=1)  # normal_every = 2: no normal term on odd steps
+    assert "sds_normal" not in out.info and {k for k, _ in g.calls} == {"albedo"}
+
+
+def test_geometry_v2_fields_refuse_a_prior_that_has_not_learned_them():
+    with pytest.raises(ValueError, match="learned normal maps"):
+        one_step(tiny(**{"sds.normal_weight": 1.0}), prior())
+    with pytest.raises(ValueError, match="view condition"):
+        one_step(tiny(zoom_p=0.5), prior())
+    for bad in ({"sds.normal_weight": -1.0}, {"sds.normal_every": 0}, {"zoom_p": 2.0}, {"zoom_range": [0.5, 2.0]}):
+        with pytest.raises(ValueError):
+            tiny(**bad)
+
+
+def test_toy_v2_preset_is_toy_plus_the_geometry_fields():
+    """configs/toy.json still describes the shipped checkpoints (tests/test_train_detailizers.py); toy_v2 extends it
+    with the new fields only, each with its reason."""
+    import json
+
+    from artdeco_lite.train_config import PRESETS_DIR, dotted
+
+    toy, v2 = dotted(TrainConfig.preset("toy").to_dict()), dotted(TrainConfig.preset("toy_v2").to_dict())
+    assert {k for k in toy if toy[k] != v2[k]} == {"sds.normal_weight", "zoom_p"}
+    assert toy["sds.normal_weight"] == 0 and toy["zoom_p"] == 0  # off in toy (and by default: the paper)
+    raw = json.loads((PRESETS_DIR / "toy_v2.json").read_text())
+    assert raw["extends"] == "toy"
+    for section, fields in (("sds", raw["sds"]), ("", raw)):
+        for k in (k for k in fields if not k.startswith("_") and k not in ("extends", "sds")):
+            assert f"_{k}" in fields, f"{section}.{k} has no reason"
