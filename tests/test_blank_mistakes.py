@@ -1,0 +1,173 @@
+"""Every blank of the solution notebooks catches the usual mistakes, and names them.
+
+For each blank (a ``### BEGIN SOLUTION`` region, see ``scripts/make_student_notebooks.py``) this file runs the
+blank's cell and its check cell, taken from the solution notebook, with the region replaced by a plausible wrong
+fill, and asserts that the check cell fails with a hint that names the mistake; the notebook's own fill must pass.
+
+The harness: the notebook's setup cells (``setup``, by cell id) run once per notebook into a namespace; each case
+copies it (shallow), runs the ``reset`` cells (those whose objects a blank mutates, e.g. 06's model), then the blank
+cell with the wrong fill substituted and the check cell. Every blank of every unit must have >= 2 cases here.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+NB = ROOT / "notebooks"
+BEGIN, END = "### BEGIN SOLUTION", "### END SOLUTION"
+
+
+@dataclass(frozen=True)
+class Blank:
+    notebook: str          # file name prefix, e.g. "03"
+    cell: str              # id of the cell holding the blank
+    check: str             # id of its check cell
+    setup: tuple = ()      # ids of the cells that run once before (imports, data)
+    reset: tuple = ()      # ids of the cells re-run before every case (state that the blank mutates)
+    region: int = 0        # which BEGIN/END region of the cell (0 = the first)
+
+
+def _notebook(prefix: str) -> dict:
+    (path,) = NB.glob(f"{prefix}_*.ipynb")
+    return json.loads(path.read_text())
+
+
+def _cells(prefix: str) -> dict[str, str]:
+    return {c["id"]: "".join(c["source"]) for c in _notebook(prefix)["cells"] if c["cell_type"] == "code"}
+
+
+def substitute(source: str, region: int, fill: str | None) -> str:
+    """``source`` with its ``region``-th marked block replaced by ``fill`` (re-indented to the marker's); None keeps
+    the solution."""
+    lines, out, n, inside = source.splitlines(keepends=True), [], -1, False
+    for line in lines:
+        s = line.strip()
+        if s.startswith(BEGIN):
+            n += 1
+            inside = True
+            indent = line[: len(line) - len(line.lstrip())]
+            if n == region and fill is not None:
+                out += [indent + f + "\n" if f.strip() else "\n" for f in fill.strip("\n").splitlines()]
+            keep = n != region or fill is None
+            continue
+        if s.startswith(END):
+            inside = False
+            continue
+        if not inside or keep:
+            out.append(line)
+    if n < region:
+        raise ValueError(f"no region {region} in the cell")
+    return "".join(out)
+
+
+_SETUP: dict = {}
+
+
+def run_case(blank: Blank, fill: str | None) -> str:
+    """Run ``blank`` with ``fill`` and its check cell; returns what the check raised ("" when it passed)."""
+    cells = _cells(blank.notebook)
+    key = (blank.notebook, blank.setup)
+    if key not in _SETUP:
+        ns: dict = {"__name__": "__main__"}
+        cwd = os.getcwd()
+        os.chdir(NB)  # the notebooks run from notebooks/ (relative ../outputs paths)
+        try:
+            import matplotlib
+            matplotlib.use("Agg")
+            for cid in blank.setup:
+                exec(compile(cells[cid], f"<{blank.notebook}:{cid}>", "exec"), ns)
+        finally:
+            os.chdir(cwd)
+        _SETUP[key] = ns
+    ns = dict(_SETUP[key])
+    cwd = os.getcwd()
+    os.chdir(NB)
+    try:
+        for cid in blank.reset:
+            exec(compile(cells[cid], f"<{blank.notebook}:{cid}>", "exec"), ns)
+        exec(compile(substitute(cells[blank.cell], blank.region, fill), f"<{blank.notebook}:{blank.cell}>", "exec"), ns)
+        try:
+            exec(compile(cells[blank.check], f"<{blank.notebook}:{blank.check}>", "exec"), ns)
+        except AssertionError as e:
+            return str(e)
+    finally:
+        os.chdir(cwd)
+        import matplotlib.pyplot as plt
+        plt.close("all")
+    return ""
+
+
+# ----------------------------------------------------------------------------------------------- the blanks
+B = {
+    "01 dilate": Blank("01", "a2422a77", "c01-check-dilate", setup=("3ec9100a",)),
+    "01 upsample": Blank("01", "c01-mask", "c01-check-mask", setup=("3ec9100a", "a2422a77"), region=0),
+    "01 mask": Blank("01", "c01-mask", "c01-check-mask", setup=("3ec9100a", "a2422a77"), region=1),
+}
+
+# (blank, label, wrong fill, regex the failure must match)
+CASES = [
+    ("01 dilate", "6-neighbourhood", """
+k = v.shape[0]
+pad = np.pad(v, 1)
+out = v.copy()
+for a, b, c in ((0, 1, 1), (2, 1, 1), (1, 0, 1), (1, 2, 1), (1, 1, 0), (1, 1, 2)):
+    out |= pad[a:a + k, b:b + k, c:c + k]
+return out""", r"6-neighbour"),
+    ("01 dilate", "np.roll wraps around", """
+out = v.copy()
+for a in (-1, 0, 1):
+    for b in (-1, 0, 1):
+        for c in (-1, 0, 1):
+            out |= np.roll(v, (a, b, c), axis=(0, 1, 2))
+return out""", r"np\.roll wraps"),
+    ("01 dilate", "two voxels", """
+k = v.shape[0]
+pad = np.pad(v, 2)
+out = np.zeros_like(v)
+for a in range(5):
+    for b in range(5):
+        for c in range(5):
+            out |= pad[a:a + k, b:b + k, c:c + k]
+return out""", r"grown by 2"),
+    ("01 upsample", "np.tile", "return np.tile(v, (factor, factor, factor))", r"np\.tile"),
+    ("01 upsample", "one axis only", "return v.repeat(factor, axis=0)", r"wrong shape"),
+    ("01 mask", "no dilation", "return my_upsample_nearest(v, factor)", r"dilation is missing"),
+    ("01 mask", "dilate after upsampling", "return my_dilate(my_upsample_nearest(v, factor))", r"dilated after upsampling"),
+]
+
+
+def test_every_blank_has_two_wrong_fills():
+    """Every marked region of every unit 01-08 is listed in B and has >= 2 wrong fills in CASES."""
+    regions = set()
+    for path in sorted(NB.glob("0[1-8]_*.ipynb")):
+        for c in json.loads(path.read_text())["cells"]:
+            n = "".join(c["source"]).count(BEGIN) if c["cell_type"] == "code" else 0
+            regions |= {(path.name[:2], c["id"], r) for r in range(n)}
+    listed = {(b.notebook, b.cell, b.region) for b in B.values()}
+    assert regions == listed, f"blanks not listed here: {sorted(regions - listed)}; listed, not in a notebook: {sorted(listed - regions)}"
+    for name in B:
+        assert sum(c[0] == name for c in CASES) >= 2, f"{name}: fewer than 2 wrong fills"
+    assert {u for u, _, _ in regions} >= {f"{i:02d}" for i in range(1, 9)}
+
+
+@pytest.mark.parametrize("name", list(B))
+def test_right_fill_passes(name):
+    t0 = time.perf_counter()
+    assert run_case(B[name], None) == ""
+    assert time.perf_counter() - t0 < 60
+
+
+@pytest.mark.parametrize("name,label,fill,pattern", CASES, ids=[f"{c[0]}: {c[1]}" for c in CASES])
+def test_wrong_fill_fails_with_its_hint(name, label, fill, pattern):
+    t0 = time.perf_counter()
+    failure = run_case(B[name], fill)
+    assert failure, f"{name}: the wrong fill '{label}' passes its check cell"
+    assert "hint:" in failure and re.search(pattern, failure), f"{name}, '{label}': no hint /{pattern}/ in:\n{failure}"
+    assert time.perf_counter() - t0 < 20
