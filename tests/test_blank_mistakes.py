@@ -109,6 +109,9 @@ B = {
     "01 dilate": Blank("01", "a2422a77", "c01-check-dilate", setup=("3ec9100a",)),
     "01 upsample": Blank("01", "c01-mask", "c01-check-mask", setup=("3ec9100a", "a2422a77"), region=0),
     "01 mask": Blank("01", "c01-mask", "c01-check-mask", setup=("3ec9100a", "a2422a77"), region=1),
+    "02 cnn": Blank("02", "c02-scratch", "c02-scratch-check", setup=("328d4e10",), region=0),
+    "02 heads": Blank("02", "c02-scratch", "c02-scratch-check", setup=("328d4e10",), region=1),
+    "02 receptive field": Blank("02", "3d4e4584", "c02-rf-check", setup=("328d4e10",)),
 }
 
 # (blank, label, wrong fill, regex the failure must match)
@@ -140,6 +143,51 @@ return out""", r"grown by 2"),
     ("01 upsample", "one axis only", "return v.repeat(factor, axis=0)", r"wrong shape"),
     ("01 mask", "no dilation", "return my_upsample_nearest(v, factor)", r"dilation is missing"),
     ("01 mask", "dilate after upsampling", "return my_dilate(my_upsample_nearest(v, factor))", r"dilated after upsampling"),
+    ("02 cnn", "activation after the last conv", """
+for conv, d in zip(L[:5], (1, 2, 2, 1, 1)):
+    x = F.leaky_relu(F.conv3d(x, conv.weight, conv.bias, padding=d, dilation=d), slope)
+for j in (5, 7):
+    x = F.leaky_relu(F.conv_transpose3d(x, L[j].weight, L[j].bias, stride=2, padding=1), slope)
+    x = F.leaky_relu(F.conv3d(x, L[j + 1].weight, L[j + 1].bias, padding=1), slope)
+return x""", r"LeakyReLU after the last conv"),
+    ("02 cnn", "no dilation", """
+for conv in L[:5]:
+    x = F.leaky_relu(F.conv3d(x, conv.weight, conv.bias, padding=1), slope)
+for j in (5, 7):
+    x = F.leaky_relu(F.conv_transpose3d(x, L[j].weight, L[j].bias, stride=2, padding=1), slope)
+    x = F.conv3d(x, L[j + 1].weight, L[j + 1].bias, padding=1)
+    if j == 5:
+        x = F.leaky_relu(x, slope)
+return x""", r"dilation 1 in every coarse conv"),
+    ("02 heads", "sigmoid density", """
+density = torch.sigmoid(my_upsample_cnn(det.G_d, v)) * mask
+albedo = torch.sigmoid(my_upsample_cnn(det.G_a, v))
+return density, albedo""", r"sigmoid instead of softplus"),
+    ("02 heads", "no mask", """
+density = F.softplus(my_upsample_cnn(det.G_d, v))
+albedo = torch.sigmoid(my_upsample_cnn(det.G_a, v))
+return density, albedo""", r"mask is missing"),
+    ("02 heads", "softplus albedo", """
+density = F.softplus(my_upsample_cnn(det.G_d, v)) * mask
+albedo = F.softplus(my_upsample_cnn(det.G_a, v))
+return density, albedo""", r"softplus instead of sigmoid for the albedo"),
+    ("02 receptive field", "coarse convs only", "return sum(m.dilation[0] for m in list(layers)[:len(layers) - 4])",
+     r"only the coarse convs"),
+    ("02 receptive field", "transposed conv as a conv", """
+lo, hi = 0, factor - 1
+for m in reversed(list(layers)):
+    k, p, d = m.kernel_size[0], m.padding[0], m.dilation[0]
+    lo, hi = lo - p, hi - p + d * (k - 1)
+return max(-lo, hi)""", r"too far"),
+    ("02 receptive field", "one fine voxel, rounding inwards", """
+lo, hi = 0, 0
+for m in reversed(list(layers)):
+    k, s, p, d = m.kernel_size[0], m.stride[0], m.padding[0], m.dilation[0]
+    if isinstance(m, torch.nn.ConvTranspose3d):
+        lo, hi = (lo + p - d * (k - 1)) // s, (hi + p) // s
+    else:
+        lo, hi = lo - p, hi - p + d * (k - 1)
+return max(-lo, hi)""", r"too short|too far"),
 ]
 
 
