@@ -112,6 +112,9 @@ B = {
     "02 cnn": Blank("02", "c02-scratch", "c02-scratch-check", setup=("328d4e10",), region=0),
     "02 heads": Blank("02", "c02-scratch", "c02-scratch-check", setup=("328d4e10",), region=1),
     "02 receptive field": Blank("02", "3d4e4584", "c02-rf-check", setup=("328d4e10",)),
+    "03 transmittance": Blank("03", "dd4831c9", "c03-check-composite", setup=("57c36dc8", "98044e5c", "7f2fdc64")),
+    "03 colour": Blank("03", "c03-colour", "c03-check-colour",
+                       setup=("57c36dc8", "98044e5c", "7f2fdc64", "dd4831c9", "c03-check-composite")),
 }
 
 # (blank, label, wrong fill, regex the failure must match)
@@ -188,6 +191,22 @@ for m in reversed(list(layers)):
     else:
         lo, hi = lo - p, hi - p + d * (k - 1)
 return max(-lo, hi)""", r"too short|too far"),
+    ("03 transmittance", "T includes sample i", """
+alpha = 1.0 - torch.exp(-sigma * dl)
+T = torch.cumprod(1.0 - alpha, 0)
+return T, T * alpha""", r"off by one sample"),
+    ("03 transmittance", "no delta", """
+alpha = 1.0 - torch.exp(-sigma)
+T = torch.cumprod(torch.cat([torch.ones(1), 1.0 - alpha[:-1]]), 0)
+return T, T * alpha""", r"delta missing"),
+    ("03 transmittance", "w = alpha", """
+alpha = 1.0 - torch.exp(-sigma * dl)
+T = torch.cumprod(torch.cat([torch.ones(1), 1.0 - alpha[:-1]]), 0)
+return T, alpha""", r"transmittance factor T_i is missing"),
+    ("03 colour", "no background", "return (ws[:, None] * colour).sum(0)", r"background term missing"),
+    ("03 colour", "background x opacity", "return (ws[:, None] * colour).sum(0) + ws.sum() * background",
+     r"weighted by the opacity"),
+    ("03 colour", "background at full weight", "return (ws[:, None] * colour).sum(0) + background", r"full weight"),
 ]
 
 
