@@ -115,6 +115,11 @@ B = {
     "03 transmittance": Blank("03", "dd4831c9", "c03-check-composite", setup=("57c36dc8", "98044e5c", "7f2fdc64")),
     "03 colour": Blank("03", "c03-colour", "c03-check-colour",
                        setup=("57c36dc8", "98044e5c", "7f2fdc64", "dd4831c9", "c03-check-composite")),
+    **{f"04 {n}": Blank("04", "c04-yourturn", "c04-yourturn-check", region=r,
+                        setup=("b7bc55a0", "406d9fdb", "e2127183", "ea459e65"))
+       for r, n in enumerate(("forward", "x0", "cfg"))},
+    "05 sds": Blank("05", "67bbf6cd", "c05-check-sds", setup=("ce6ed6e6",)),
+    "05 ism": Blank("05", "ism-writeout", "ism-check", setup=("ce6ed6e6", "f1d030fb")),
 }
 
 # (blank, label, wrong fill, regex the failure must match)
@@ -207,6 +212,29 @@ return T, alpha""", r"transmittance factor T_i is missing"),
     ("03 colour", "background x opacity", "return (ws[:, None] * colour).sum(0) + ws.sum() * background",
      r"weighted by the opacity"),
     ("03 colour", "background at full weight", "return (ws[:, None] * colour).sum(0) + background", r"full weight"),
+    ("04 forward", "abar instead of its root", """
+ab = abar[t].float().view(-1, 1, 1, 1)
+return ab * x0 + (1 - ab) * eps""", r"sqrt\(abar_t\)"),
+    ("04 forward", "alpha and sigma swapped", """
+ab = abar[t].float().view(-1, 1, 1, 1)
+return (1 - ab).sqrt() * x0 + ab.sqrt() * eps""", r"swapped"),
+    ("04 x0", "no division by alpha", """
+ab = abar[t].float().view(-1, 1, 1, 1)
+return x_t - (1 - ab).sqrt() * eps_hat""", r"division by alpha_t is missing"),
+    ("04 x0", "plus sigma eps", """
+ab = abar[t].float().view(-1, 1, 1, 1)
+return (x_t + (1 - ab).sqrt() * eps_hat) / ab.sqrt()""", r"sign of sigma_t eps_hat"),
+    ("04 cfg", "threestudio convention", "return eps_cond + scale * (eps_cond - eps_uncond)", r"threestudio"),
+    ("04 cfg", "reversed direction", "return eps_cond + scale * (eps_uncond - eps_cond)", r"guidance direction"),
+    ("05 sds", "Eq. (1) as printed, no 1/2", 'with torch.no_grad():\n    x_t = alpha * x + sigma * eps\n    eps_c, eps_u = guid.predict_noise(x_t, t, cond), guid.predict_noise(x_t, t, null)\n    eps_hat = eps_u + s_cfg * (eps_c - eps_u)\ngrad = sigma**2 * (eps_hat - eps)\ntarget = (x - grad).detach()\nloss_eps = ((x - target) ** 2).sum() / x.shape[0]\nx0_hat = (x_t - sigma * eps_hat) / alpha\nloss_x0 = ((x - x0_hat.detach()) ** 2).sum() / x.shape[0]', r"1/2 of Eq. \(1\)"),
+    ("05 sds", "mean instead of sum", 'with torch.no_grad():\n    x_t = alpha * x + sigma * eps\n    eps_c, eps_u = guid.predict_noise(x_t, t, cond), guid.predict_noise(x_t, t, null)\n    eps_hat = eps_u + s_cfg * (eps_c - eps_u)\ngrad = sigma**2 * (eps_hat - eps)\ntarget = (x - grad).detach()\nloss_eps = 0.5 * ((x - target) ** 2).mean() / x.shape[0]\nx0_hat = (x_t - sigma * eps_hat) / alpha\nloss_x0 = 0.5 * ((x - x0_hat.detach()) ** 2).mean() / x.shape[0]', r"mean instead of sum"),
+    ("05 sds", "threestudio CFG", 'with torch.no_grad():\n    x_t = alpha * x + sigma * eps\n    eps_c, eps_u = guid.predict_noise(x_t, t, cond), guid.predict_noise(x_t, t, null)\n    eps_hat = eps_c + s_cfg * (eps_c - eps_u)\ngrad = sigma**2 * (eps_hat - eps)\ntarget = (x - grad).detach()\nloss_eps = 0.5 * ((x - target) ** 2).sum() / x.shape[0]\nx0_hat = (x_t - sigma * eps_hat) / alpha\nloss_x0 = 0.5 * ((x - x0_hat.detach()) ** 2).sum() / x.shape[0]', r"threestudio"),
+    ("05 sds", "w = sigma", 'with torch.no_grad():\n    x_t = alpha * x + sigma * eps\n    eps_c, eps_u = guid.predict_noise(x_t, t, cond), guid.predict_noise(x_t, t, null)\n    eps_hat = eps_u + s_cfg * (eps_c - eps_u)\ngrad = sigma * (eps_hat - eps)\ntarget = (x - grad).detach()\nloss_eps = 0.5 * ((x - target) ** 2).sum() / x.shape[0]\nx0_hat = (x_t - sigma * eps_hat) / alpha\nloss_x0 = 0.5 * ((x - x0_hat.detach()) ** 2).sum() / x.shape[0]', r"not sigma_t"),
+    ("05 sds", "sign of grad flipped", 'with torch.no_grad():\n    x_t = alpha * x + sigma * eps\n    eps_c, eps_u = guid.predict_noise(x_t, t, cond), guid.predict_noise(x_t, t, null)\n    eps_hat = eps_u + s_cfg * (eps_c - eps_u)\ngrad = sigma**2 * (eps - eps_hat)\ntarget = (x - grad).detach()\nloss_eps = 0.5 * ((x - target) ** 2).sum() / x.shape[0]\nx0_hat = (x_t - sigma * eps_hat) / alpha\nloss_x0 = 0.5 * ((x - x0_hat.detach()) ** 2).sum() / x.shape[0]',
+     r"sign is flipped"),
+    ("05 ism", "per-view std rescale", "z = x\nfor i in range(2):                                           # DDIM inversion x_0 -> x_s (eta = 0)\n    a, b = s_img * i // 2, s_img * (i + 1) // 2\n    eps = prior.predict_noise(z, a, null, c2w)\n    z = S.add_noise(S.predict_x0(z, eps, a), eps, b)         # x_b = alpha_b x0_hat(x_a) + sigma_b eps\nx_s = z\neps_s = prior.predict_noise(x_s, s_img, null, c2w)           # eps_null(x_s, s)\nx_t = S.add_noise(S.predict_x0(x_s, eps_s, s_img), eps_s, t_img)\neps_cfg, eps_text, _ = prior.predict_noise_cfg(x_t, t_img, cond_b.expand(4, *cond_b.shape[1:]), c2w, 7.5)\nalpha_t, sigma_t = S.alpha_sigma(t_img, like=x)\ntarget = x - sigma_t / alpha_t * (eps_cfg - eps_s)           # x - grad\ntarget_text = x - sigma_t / alpha_t * (eps_text - eps_s)     # the same with the text-only estimate\ntarget = target * (target_text.std(dim=(1, 2, 3), keepdim=True) / target.std(dim=(1, 2, 3), keepdim=True))       # recon_std_rescale 1.0: the text-only target's std\n", r"per group"),
+    ("05 ism", "no std rescale", "z = x\nfor i in range(2):                                           # DDIM inversion x_0 -> x_s (eta = 0)\n    a, b = s_img * i // 2, s_img * (i + 1) // 2\n    eps = prior.predict_noise(z, a, null, c2w)\n    z = S.add_noise(S.predict_x0(z, eps, a), eps, b)         # x_b = alpha_b x0_hat(x_a) + sigma_b eps\nx_s = z\neps_s = prior.predict_noise(x_s, s_img, null, c2w)           # eps_null(x_s, s)\nx_t = S.add_noise(S.predict_x0(x_s, eps_s, s_img), eps_s, t_img)\neps_cfg, eps_text, _ = prior.predict_noise_cfg(x_t, t_img, cond_b.expand(4, *cond_b.shape[1:]), c2w, 7.5)\nalpha_t, sigma_t = S.alpha_sigma(t_img, like=x)\ntarget = x - sigma_t / alpha_t * (eps_cfg - eps_s)           # x - grad\ntarget_text = x - sigma_t / alpha_t * (eps_text - eps_s)     # the same with the text-only estimate\n       # recon_std_rescale 1.0: the text-only target's std\n", r"rescale .* is missing"),
+    ("05 ism", "one inversion step", "z = x\nfor i in range(1):                                           # DDIM inversion x_0 -> x_s (eta = 0)\n    a, b = s_img * i, s_img * (i + 1)\n    eps = prior.predict_noise(z, a, null, c2w)\n    z = S.add_noise(S.predict_x0(z, eps, a), eps, b)         # x_b = alpha_b x0_hat(x_a) + sigma_b eps\nx_s = z\neps_s = prior.predict_noise(x_s, s_img, null, c2w)           # eps_null(x_s, s)\nx_t = S.add_noise(S.predict_x0(x_s, eps_s, s_img), eps_s, t_img)\neps_cfg, eps_text, _ = prior.predict_noise_cfg(x_t, t_img, cond_b.expand(4, *cond_b.shape[1:]), c2w, 7.5)\nalpha_t, sigma_t = S.alpha_sigma(t_img, like=x)\ntarget = x - sigma_t / alpha_t * (eps_cfg - eps_s)           # x - grad\ntarget_text = x - sigma_t / alpha_t * (eps_text - eps_s)     # the same with the text-only estimate\ntarget = target * (target_text.std() / target.std())       # recon_std_rescale 1.0: the text-only target's std\n", r"one DDIM inversion step"),
 ]
 
 
