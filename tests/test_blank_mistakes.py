@@ -29,7 +29,7 @@ class Blank:
     notebook: str          # file name prefix, e.g. "03"
     cell: str              # id of the cell holding the blank
     check: str             # id of its check cell
-    setup: tuple = ()      # ids of the cells that run once before (imports, data)
+    setup: tuple = ()      # ids of the cells that run once before (imports, data), or "code:..." stand-ins
     reset: tuple = ()      # ids of the cells re-run before every case (state that the blank mutates)
     region: int = 0        # which BEGIN/END region of the cell (0 = the first)
 
@@ -81,8 +81,9 @@ def run_case(blank: Blank, fill: str | None) -> str:
         try:
             import matplotlib
             matplotlib.use("Agg")
-            for cid in blank.setup:
-                exec(compile(cells[cid], f"<{blank.notebook}:{cid}>", "exec"), ns)
+            for cid in blank.setup:  # a cell id, or "code:" + a few lines standing in for a slow cell
+                src = cid[5:] if cid.startswith("code:") else cells[cid]
+                exec(compile(src, f"<{blank.notebook}:{cid[:20]}>", "exec"), ns)
         finally:
             os.chdir(cwd)
         _SETUP[key] = ns
@@ -105,6 +106,11 @@ def run_case(blank: Blank, fill: str | None) -> str:
 
 
 # ----------------------------------------------------------------------------------------------- the blanks
+IMP07 = """code:import numpy as np
+import torch
+from artdeco_lite.metrics import strict_iou, loose_iou
+from artdeco_lite.apps.claims import MIN_EFFECT, SPREAD, compare
+from artdeco_lite.teaching import Checks, check"""
 B = {
     "01 dilate": Blank("01", "a2422a77", "c01-check-dilate", setup=("3ec9100a",)),
     "01 upsample": Blank("01", "c01-mask", "c01-check-mask", setup=("3ec9100a", "a2422a77"), region=0),
@@ -120,6 +126,11 @@ B = {
        for r, n in enumerate(("forward", "x0", "cfg"))},
     "05 sds": Blank("05", "67bbf6cd", "c05-check-sds", setup=("ce6ed6e6",)),
     "05 ism": Blank("05", "ism-writeout", "ism-check", setup=("ce6ed6e6", "f1d030fb")),
+    "06 step": Blank("06", "c06-step", "c06-step-check", setup=("0f39c9a8", "1ff5b07e"), reset=("c06-step-setup",)),
+    # 07's first cell reads the stored reproduce run (or makes a live one): the blanks need only its imports
+    "07 iou": Blank("07", "c07-iou", "c07-iou-check", setup=(IMP07, "88343d6a")),
+    "07 compare": Blank("07", "c07-compare", "c07-compare-check", setup=(IMP07,)),
+    "08 box": Blank("08", "c08-edit", "c08-edit-check", setup=("482f02f5", "a6e346d0", "3ff62654")),
 }
 
 # (blank, label, wrong fill, regex the failure must match)
@@ -235,6 +246,58 @@ return (x_t + (1 - ab).sqrt() * eps_hat) / ab.sqrt()""", r"sign of sigma_t eps_h
     ("05 ism", "per-view std rescale", "z = x\nfor i in range(2):                                           # DDIM inversion x_0 -> x_s (eta = 0)\n    a, b = s_img * i // 2, s_img * (i + 1) // 2\n    eps = prior.predict_noise(z, a, null, c2w)\n    z = S.add_noise(S.predict_x0(z, eps, a), eps, b)         # x_b = alpha_b x0_hat(x_a) + sigma_b eps\nx_s = z\neps_s = prior.predict_noise(x_s, s_img, null, c2w)           # eps_null(x_s, s)\nx_t = S.add_noise(S.predict_x0(x_s, eps_s, s_img), eps_s, t_img)\neps_cfg, eps_text, _ = prior.predict_noise_cfg(x_t, t_img, cond_b.expand(4, *cond_b.shape[1:]), c2w, 7.5)\nalpha_t, sigma_t = S.alpha_sigma(t_img, like=x)\ntarget = x - sigma_t / alpha_t * (eps_cfg - eps_s)           # x - grad\ntarget_text = x - sigma_t / alpha_t * (eps_text - eps_s)     # the same with the text-only estimate\ntarget = target * (target_text.std(dim=(1, 2, 3), keepdim=True) / target.std(dim=(1, 2, 3), keepdim=True))       # recon_std_rescale 1.0: the text-only target's std\n", r"per group"),
     ("05 ism", "no std rescale", "z = x\nfor i in range(2):                                           # DDIM inversion x_0 -> x_s (eta = 0)\n    a, b = s_img * i // 2, s_img * (i + 1) // 2\n    eps = prior.predict_noise(z, a, null, c2w)\n    z = S.add_noise(S.predict_x0(z, eps, a), eps, b)         # x_b = alpha_b x0_hat(x_a) + sigma_b eps\nx_s = z\neps_s = prior.predict_noise(x_s, s_img, null, c2w)           # eps_null(x_s, s)\nx_t = S.add_noise(S.predict_x0(x_s, eps_s, s_img), eps_s, t_img)\neps_cfg, eps_text, _ = prior.predict_noise_cfg(x_t, t_img, cond_b.expand(4, *cond_b.shape[1:]), c2w, 7.5)\nalpha_t, sigma_t = S.alpha_sigma(t_img, like=x)\ntarget = x - sigma_t / alpha_t * (eps_cfg - eps_s)           # x - grad\ntarget_text = x - sigma_t / alpha_t * (eps_text - eps_s)     # the same with the text-only estimate\n       # recon_std_rescale 1.0: the text-only target's std\n", r"rescale .* is missing"),
     ("05 ism", "one inversion step", "z = x\nfor i in range(1):                                           # DDIM inversion x_0 -> x_s (eta = 0)\n    a, b = s_img * i, s_img * (i + 1)\n    eps = prior.predict_noise(z, a, null, c2w)\n    z = S.add_noise(S.predict_x0(z, eps, a), eps, b)         # x_b = alpha_b x0_hat(x_a) + sigma_b eps\nx_s = z\neps_s = prior.predict_noise(x_s, s_img, null, c2w)           # eps_null(x_s, s)\nx_t = S.add_noise(S.predict_x0(x_s, eps_s, s_img), eps_s, t_img)\neps_cfg, eps_text, _ = prior.predict_noise_cfg(x_t, t_img, cond_b.expand(4, *cond_b.shape[1:]), c2w, 7.5)\nalpha_t, sigma_t = S.alpha_sigma(t_img, like=x)\ntarget = x - sigma_t / alpha_t * (eps_cfg - eps_s)           # x - grad\ntarget_text = x - sigma_t / alpha_t * (eps_text - eps_s)     # the same with the text-only estimate\ntarget = target * (target_text.std() / target.std())       # recon_std_rescale 1.0: the text-only target's std\n", r"one DDIM inversion step"),
+    ("06 step", "RNG order: background coin before the cameras", 'fields = model(v)                                                  # v_d = 50 sigmoid(G_d(v) + P_d + 3) * v_m, v_a\nrandom_bg = float(torch.rand((), generator=gen)) < tiny.random_background_p\ncams = sample_camera_groups(gen, tiny.n_groups, n_views=prior.num_views)\nbackground = torch.rand(3, generator=gen) if random_bg else torch.ones(3)  # one random colour, else white\nout = render(fields.density, fields.albedo, cams, R, R, n_samples=tiny.n_samples, stratified=True, generator=gen,\n             background=background, occupancy=fields.mask)          # x_i and m_i (jittered samples)\nwith torch.no_grad():                                               # m_hat_i: the coarse voxels at density 100\n    m_hat = render_coarse_opacity(coarse_target(v, fields.mask, tiny.mask_loss), cams, R, R, n_samples=tiny.n_samples)\nt_min, t_max = sched_t.t_range(step) if tiny.sds.t_range is None else tiny.sds.t_range   # shipped: fixed [0.02, 0.5]\nlam = tiny.mask_loss.lambda_reg_scale * sched_t.lambda_reg(step)\nsds = sds_loss(prior, out.rgb, cond, cams.c2w, tiny.sds, (t_min, t_max), gen)   # shipped: ISM (notebook 05 §11), CFG inside\nerr = out.opacity - m_hat                                           # Eq. (2), growth (err > 0) weighted:\nl_reg = (torch.where(err > 0, tiny.mask_loss.outside_weight, 1.0) * err ** 2).mean()   # outside_weight = 4\nloss = sds.loss + lam * l_reg                                       # Eq. (3)\nopt.zero_grad(set_to_none=True)\nloss.backward()\nopt.step()\n', r"RNG order"),
+    ("06 step", "symmetric mask loss", 'fields = model(v)                                                  # v_d = 50 sigmoid(G_d(v) + P_d + 3) * v_m, v_a\ncams = sample_camera_groups(gen, tiny.n_groups, n_views=prior.num_views)   # one MVDream group of 4 views\nrandom_bg = float(torch.rand((), generator=gen)) < tiny.random_background_p\nbackground = torch.rand(3, generator=gen) if random_bg else torch.ones(3)  # one random colour, else white\nout = render(fields.density, fields.albedo, cams, R, R, n_samples=tiny.n_samples, stratified=True, generator=gen,\n             background=background, occupancy=fields.mask)          # x_i and m_i (jittered samples)\nwith torch.no_grad():                                               # m_hat_i: the coarse voxels at density 100\n    m_hat = render_coarse_opacity(coarse_target(v, fields.mask, tiny.mask_loss), cams, R, R, n_samples=tiny.n_samples)\nt_min, t_max = sched_t.t_range(step) if tiny.sds.t_range is None else tiny.sds.t_range   # shipped: fixed [0.02, 0.5]\nlam = tiny.mask_loss.lambda_reg_scale * sched_t.lambda_reg(step)\nsds = sds_loss(prior, out.rgb, cond, cams.c2w, tiny.sds, (t_min, t_max), gen)   # shipped: ISM (notebook 05 §11), CFG inside\nerr = out.opacity - m_hat                                           # Eq. (2), growth (err > 0) weighted:\nl_reg = (err ** 2).mean()   # outside_weight = 4\nloss = sds.loss + lam * l_reg                                       # Eq. (3)\nopt.zero_grad(set_to_none=True)\nloss.backward()\nopt.step()\n', r"growth weight is missing"),
+    ("06 step", "growth weight on the wrong side", 'fields = model(v)                                                  # v_d = 50 sigmoid(G_d(v) + P_d + 3) * v_m, v_a\ncams = sample_camera_groups(gen, tiny.n_groups, n_views=prior.num_views)   # one MVDream group of 4 views\nrandom_bg = float(torch.rand((), generator=gen)) < tiny.random_background_p\nbackground = torch.rand(3, generator=gen) if random_bg else torch.ones(3)  # one random colour, else white\nout = render(fields.density, fields.albedo, cams, R, R, n_samples=tiny.n_samples, stratified=True, generator=gen,\n             background=background, occupancy=fields.mask)          # x_i and m_i (jittered samples)\nwith torch.no_grad():                                               # m_hat_i: the coarse voxels at density 100\n    m_hat = render_coarse_opacity(coarse_target(v, fields.mask, tiny.mask_loss), cams, R, R, n_samples=tiny.n_samples)\nt_min, t_max = sched_t.t_range(step) if tiny.sds.t_range is None else tiny.sds.t_range   # shipped: fixed [0.02, 0.5]\nlam = tiny.mask_loss.lambda_reg_scale * sched_t.lambda_reg(step)\nsds = sds_loss(prior, out.rgb, cond, cams.c2w, tiny.sds, (t_min, t_max), gen)   # shipped: ISM (notebook 05 §11), CFG inside\nerr = out.opacity - m_hat                                           # Eq. (2), growth (err > 0) weighted:\nl_reg = (torch.where(err < 0, tiny.mask_loss.outside_weight, 1.0) * err ** 2).mean()   # outside_weight = 4\nloss = sds.loss + lam * l_reg                                       # Eq. (3)\nopt.zero_grad(set_to_none=True)\nloss.backward()\nopt.step()\n', r"wrong side"),
+    ("06 step", "no lambda_reg", 'fields = model(v)                                                  # v_d = 50 sigmoid(G_d(v) + P_d + 3) * v_m, v_a\ncams = sample_camera_groups(gen, tiny.n_groups, n_views=prior.num_views)   # one MVDream group of 4 views\nrandom_bg = float(torch.rand((), generator=gen)) < tiny.random_background_p\nbackground = torch.rand(3, generator=gen) if random_bg else torch.ones(3)  # one random colour, else white\nout = render(fields.density, fields.albedo, cams, R, R, n_samples=tiny.n_samples, stratified=True, generator=gen,\n             background=background, occupancy=fields.mask)          # x_i and m_i (jittered samples)\nwith torch.no_grad():                                               # m_hat_i: the coarse voxels at density 100\n    m_hat = render_coarse_opacity(coarse_target(v, fields.mask, tiny.mask_loss), cams, R, R, n_samples=tiny.n_samples)\nt_min, t_max = sched_t.t_range(step) if tiny.sds.t_range is None else tiny.sds.t_range   # shipped: fixed [0.02, 0.5]\nlam = tiny.mask_loss.lambda_reg_scale * sched_t.lambda_reg(step)\nsds = sds_loss(prior, out.rgb, cond, cams.c2w, tiny.sds, (t_min, t_max), gen)   # shipped: ISM (notebook 05 §11), CFG inside\nerr = out.opacity - m_hat                                           # Eq. (2), growth (err > 0) weighted:\nl_reg = (torch.where(err > 0, tiny.mask_loss.outside_weight, 1.0) * err ** 2).mean()   # outside_weight = 4\nloss = sds.loss + l_reg                                       # Eq. (3)\nopt.zero_grad(set_to_none=True)\nloss.backward()\nopt.step()\n', r"lambda_reg is missing"),
+    ("06 step", "official lambda without the x30", 'fields = model(v)                                                  # v_d = 50 sigmoid(G_d(v) + P_d + 3) * v_m, v_a\ncams = sample_camera_groups(gen, tiny.n_groups, n_views=prior.num_views)   # one MVDream group of 4 views\nrandom_bg = float(torch.rand((), generator=gen)) < tiny.random_background_p\nbackground = torch.rand(3, generator=gen) if random_bg else torch.ones(3)  # one random colour, else white\nout = render(fields.density, fields.albedo, cams, R, R, n_samples=tiny.n_samples, stratified=True, generator=gen,\n             background=background, occupancy=fields.mask)          # x_i and m_i (jittered samples)\nwith torch.no_grad():                                               # m_hat_i: the coarse voxels at density 100\n    m_hat = render_coarse_opacity(coarse_target(v, fields.mask, tiny.mask_loss), cams, R, R, n_samples=tiny.n_samples)\nt_min, t_max = sched_t.t_range(step) if tiny.sds.t_range is None else tiny.sds.t_range   # shipped: fixed [0.02, 0.5]\nlam = tiny.mask_loss.lambda_reg_scale * sched_t.lambda_reg(step)\nsds = sds_loss(prior, out.rgb, cond, cams.c2w, tiny.sds, (t_min, t_max), gen)   # shipped: ISM (notebook 05 §11), CFG inside\nerr = out.opacity - m_hat                                           # Eq. (2), growth (err > 0) weighted:\nl_reg = (torch.where(err > 0, tiny.mask_loss.outside_weight, 1.0) * err ** 2).mean()   # outside_weight = 4\nloss = sds.loss + sched_t.lambda_reg(step) * l_reg                                       # Eq. (3)\nopt.zero_grad(set_to_none=True)\nloss.backward()\nopt.step()\n', r"lambda_reg_scale"),
+    ("07 iou", "Strict and Loose swapped", """
+k = v.shape[0]
+f = density.shape[0] // k
+v_prime = (density > threshold).reshape(k, f, k, f, k, f).any(axis=(1, 3, 5))
+inter = (v & v_prime).sum()
+return float(inter / v.sum()), float(inter / (v | v_prime).sum())""", r"this is Loose-IoU"),
+    ("07 iou", "Loose over |v'|", """
+k = v.shape[0]
+f = density.shape[0] // k
+v_prime = (density > threshold).reshape(k, f, k, f, k, f).any(axis=(1, 3, 5))
+inter = (v & v_prime).sum()
+return float(inter / (v | v_prime).sum()), float(inter / v_prime.sum())""", r"divided by \|v'\|"),
+    ("07 iou", "pool with all", """
+k = v.shape[0]
+f = density.shape[0] // k
+v_prime = (density > threshold).reshape(k, f, k, f, k, f).all(axis=(1, 3, 5))
+inter = (v & v_prime).sum()
+return float(inter / (v | v_prime).sum()), float(inter / v.sum())""", r"max-pool is `any`"),
+    ("07 compare", "population std", """
+diff = (np.mean(xa) - np.mean(xb)) * (1 if better == "higher" else -1)
+thr = max(SPREAD * np.sqrt((np.std(xa) ** 2 + np.std(xb) ** 2) / 2), MIN_EFFECT.get(key, 0.0))
+return diff, thr, "a better" if diff > thr else "b better" if -diff > thr else "within noise"
+""", r"sample stds"),
+    ("07 compare", "no floor", """
+diff = (np.mean(xa) - np.mean(xb)) * (1 if better == "higher" else -1)
+thr = SPREAD * np.sqrt((np.std(xa, ddof=1) ** 2 + np.std(xb, ddof=1) ** 2) / 2)
+return diff, thr, "a better" if diff > thr else "b better" if -diff > thr else "within noise"
+""", r"floor is missing"),
+    ("07 compare", "lower-is-better ignored", """
+diff = np.mean(xa) - np.mean(xb)
+thr = max(SPREAD * np.sqrt((np.std(xa, ddof=1) ** 2 + np.std(xb, ddof=1) ** 2) / 2), MIN_EFFECT.get(key, 0.0))
+return diff, thr, "a better" if diff > thr else "b better" if -diff > thr else "within noise"
+""", r"lower-is-better"),
+    ("08 box", "exclusive slider ends", """
+out = v.copy()
+(x0, x1), (y0, y1), (z0, z1) = x_range, y_range, z_range
+out[x0:x1, y0:y1, z0:z1] = add
+return out""", r"inclusive"),
+    ("08 box", "edits its input in place", """
+(x0, x1), (y0, y1), (z0, z1) = x_range, y_range, z_range
+v[x0:x1 + 1, y0:y1 + 1, z0:z1 + 1] = add
+return v""", r"in place"),
+    ("08 box", "axes reversed", """
+out = v.copy()
+(x0, x1), (y0, y1), (z0, z1) = x_range, y_range, z_range
+out[z0:z1 + 1, y0:y1 + 1, x0:x1 + 1] = add
+return out""", r"axes reversed"),
 ]
 
 
