@@ -123,3 +123,26 @@ def test_pipeline_figure_names_every_stage():
         assert part in text, part
     assert all(t.get_fontsize() >= 8 for t in fig.axes[0].texts)  # readable in the notebook
     plt.close(fig)
+
+
+def test_checks_report_every_failure_with_hints(capsys):
+    from artdeco_lite.teaching import Checks, constant_ratio
+
+    with pytest.raises(AssertionError) as e:
+        with Checks() as c:
+            assert c.check("ok", np.ones(3), np.ones(3))
+            c.check("half", 2 * np.arange(1.0, 4.0), np.arange(1.0, 4.0), hints=[(np.arange(1.0, 4.0) * 2, "the 1/2 is missing")])
+            c.check("sign", -np.arange(1.0, 4.0), np.arange(1.0, 4.0))
+            c.check("factor", 3 * np.arange(1.0, 4.0), np.arange(1.0, 4.0))
+            c.check("pred", np.zeros(2), np.ones(2), hints=[(lambda m, r: m.sum() == 0, "all zeros"), (lambda m, r: 1 / 0, "x")])
+            c.check("text", "a better", "within noise", exact=True)
+    msg = str(e.value)
+    assert msg.startswith("5 checks failed") and "the 1/2 is missing" in msg and "sign is flipped" in msg
+    assert "3 x the package's" in msg and "all zeros" in msg and "text:" in msg
+    out = capsys.readouterr().out
+    assert out.splitlines()[0].startswith("ok ") and "| exact: True  | close: True  | max diff: 0.00e+00" in out
+    assert "    hint: the 1/2 is missing" in out
+    with Checks() as c:  # nothing raised when every check passes
+        c.check("fine", torch.ones(2), torch.ones(2))
+    r = constant_ratio(np.stack([np.ones(4), 2 * np.ones(4)]) * np.arange(1.0, 5.0), np.ones((2, 4)) * np.arange(1.0, 5.0), axis=0)
+    assert np.allclose(r, [1, 2]) and constant_ratio(np.arange(1.0, 4.0), np.ones(3)) is None
