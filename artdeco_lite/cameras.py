@@ -12,7 +12,7 @@ Convention (keep it everywhere)
 * ``fovy`` is the *vertical* field of view in **radians** (the sampling functions take degrees, like the
   official configs). Pixels are square; pixel ``(row i, col j)`` has its centre at ``(j + 0.5, i + 0.5)``;
   row 0 is the top of the image.
-* **Zoom-in groups** (:func:`sample_zoom_group`, a DEPARTURE for the toy prior v2, issue 28): the 4 views of an
+* **Zoom-in groups** (:func:`sample_zoom_group`, a DEPARTURE for the toy prior v2): the 4 views of an
   official group keep their eyes but look at one point of the shape's surface with a 2-3x narrower fovy, so the
   prior's 32 px see the fine voxels. ``Cameras.look_at`` records that point (None = the origin, every other
   sampler); :func:`view_condition` gives the prior (fovy, look-at).
@@ -199,7 +199,7 @@ def sample_camera_groups(generator: torch.Generator, n_groups: int, n_views: int
 
 def sample_zoom_group(generator: torch.Generator, look_at: torch.Tensor, n_views: int = 4,
                       zoom_range: tuple[float, float] = (2.0, 3.0), **kwargs) -> Cameras:
-    """A zoom-in group (DEPARTURE, issue 28; MVDream-threestudio's unused ``zoom_range`` narrows the fovy around the
+    """A zoom-in group (DEPARTURE; MVDream-threestudio's unused ``zoom_range`` narrows the fovy around the
     origin, this one around a part): an official group (:func:`sample_camera_group`, ``kwargs``), whose views keep
     their eyes but look at the world point ``look_at`` (3,) with ``tan(fovy / 2)`` divided by a zoom z ~
     U(zoom_range), shared by the group (so a part appears z times larger). MVDream's layout (4 views, 90 deg apart
@@ -229,7 +229,7 @@ def surface_points(voxels: torch.Tensor) -> torch.Tensor:
 
 def view_condition(cameras: Cameras) -> torch.Tensor:
     """The toy prior v2's view condition beside MVDream's c2w: (V, 4) = (fovy in radians, look-at x, y, z); the
-    look-at is 0 for every group but zoom-in groups. MVDream's flattened c2w carries neither (issue 28)."""
+    look-at is 0 for every group but zoom-in groups. MVDream's flattened c2w carries neither."""
     return torch.cat([cameras.fovy[:, None], cameras.targets], dim=1)
 
 

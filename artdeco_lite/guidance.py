@@ -16,7 +16,7 @@ A real MVDream implements the same five members (its camera input is ``c2w`` wit
 translation flattened to 16 numbers, see :func:`artdeco_lite.cameras.mvdream_camera_condition`) and then
 works with the unchanged SDS code and trainer.
 
-**Render kinds and the view condition** (DEPARTURE, issue 28; the paper distils albedo renders only): a prior
+**Render kinds and the view condition** (DEPARTURE; the paper distils albedo renders only): a prior
 says which renders it has learned, ``render_kinds`` (default ``("albedo",)``; the toy prior v2 also ``"normal"``,
 camera-space normal maps), and whether it reads each view's (fovy, look-at) (``view_condition``, for zoom-in
 groups). :meth:`Guidance.conditioned` returns the prior seen through one kind and view condition, as a

@@ -56,7 +56,7 @@ class SDSConfig:
     # (t_min 0.98 -> 0.02, t_max 0.98 -> 0.5 over the first 16 % of the steps, :mod:`artdeco_lite.schedules`)
     ism_interval: float = 0.08  # ism only: s = t - 0.08 T (LucidDreamer delta_t = 80 of 1000)
     ism_inversion_steps: int = 2  # ism only: unconditional DDIM steps from the render to x_s (LucidDreamer <= 5)
-    normal_weight: float = 0.0  # DEPARTURE (issue 28), 0 = off = the paper, which distils albedo renders only: the
+    normal_weight: float = 0.0  # DEPARTURE, 0 = off = the paper, which distils albedo renders only: the
     # weight of a second SDS term, of the same form, on the camera-space normal map (render(normals=True)) with the
     # prior's "normal" kind (a prior that learned normal maps, the toy prior v2): an albedo render shows a groove
     # only where it changes the silhouette (0.5 % of the pixels for plank joints), a normal map on 17 %. Its

@@ -27,7 +27,7 @@ and from the density, they tell a style's detail from its mean colour painted on
 * :func:`surface_detail` -- exposed voxel faces per occupied voxel of ``v_d > 30``, relative to the same for
   ``up(v)``, minus 1: 0 for the coarse shape itself, > 0 for grooves / bumps.
 
-Fidelity to the truth (issue 28: figures colour noise cannot meet), from the toy world's truth rendered from the
+Fidelity to the truth (figures colour noise cannot meet), from the toy world's truth rendered from the
 same cameras:
 
 * :func:`colour_fidelity` -- (precision, recall): the share of the output's surface pixels whose colour lies within
@@ -332,7 +332,7 @@ def albedo_saturation(density, albedo, threshold: float = OCCUPANCY_THRESHOLD, e
     return float(np.mean((on < eps) | (on > 1.0 - eps)))
 
 
-# --------------------------------------------------------------------------- fidelity to the truth (issue 28)
+# --------------------------------------------------------------------------- fidelity to the truth
 COLOUR_TOL = 0.12  # RGB distance (Euclidean, [0, 1] units) under which two colours count as the same
 _CDIST_BLOCK = 1 << 22  # distances computed at once (16 MB of float32)
 

@@ -20,7 +20,7 @@ a white background instead of the official view-direction MLP (the random-colour
 in one call with one optimiser (the official code runs two jobs; its stage 2 cannot run as published because
 ``voxel_grid.py`` sets ``training = False`` before loading the training shapes), no normal-smoothness loss.
 
-Geometry v2 (issue 28), off by default, on in ``configs/toy_v2.json``: ``sds.normal_weight > 0`` also renders the
+Geometry v2, off by default, on in ``configs/toy_v2.json``: ``sds.normal_weight > 0`` also renders the
 camera-space normal map (``render(normals=True)``) and adds ``normal_weight * L_SDS(normal map)`` with the prior's
 "normal" kind (DEPARTURE: the paper distils albedo renders only; the gradient of that term reaches G_d alone);
 ``zoom_p > 0`` makes some camera groups zoom-in groups (:func:`artdeco_lite.cameras.sample_zoom_group`), whose fovy and
@@ -127,7 +127,7 @@ def render_losses(density, albedo, occupancy, target, guidance: Guidance, cond, 
     info = {"step": step, "stage": sched.stage(step), "loss": None, "sds": float(sds.loss.detach()),
             "reg": float(reg.detach()), "lambda_reg": lam, "t_min": t_min, "t_max": t_max, "t": sds.t.tolist(),
             "grad_norm": sds.grad_norm}
-    if normal_step:  # DEPARTURE (issue 28): Eq. (1) on the normal map too, same t range, the prior's normal kind
+    if normal_step:  # DEPARTURE: the same SDS form on the normal map too, same t range, the prior's normal kind
         sds_n = sds_loss(guidance.conditioned("normal", view), out.normal, cond, c2w, cfg.sds, (t_min, t_max), gen)
         loss = loss + cfg.sds.normal_weight * sds_n.loss
         info.update(sds_normal=float(sds_n.loss.detach()), t_normal=sds_n.t.tolist())

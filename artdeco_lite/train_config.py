@@ -90,7 +90,7 @@ class TrainConfig:
     render_size: int = 64  # SCALE: H = W of the renders (official 64 -> 128 -> 256); the prior resizes
     n_samples: int = 64  # SCALE: samples per ray through the [-1,1]^3 box (official ~2.3 per 128^3 voxel: 256)
     n_groups: int = 1  # SCALE: camera groups of num_views views per step (official batch 8 = 2 groups of 4)
-    zoom_p: float = 0.0  # DEPARTURE (issue 28), 0 = off = the paper: probability that a step's camera group is a
+    zoom_p: float = 0.0  # DEPARTURE, 0 = off = the paper: probability that a step's camera group is a
     # zoom-in group (cameras.sample_zoom_group: 2-3x narrower fovy around a random surface voxel of the coarse
     # shape), so the prior's 32 px see the fine voxels its 2x2-averaged full views hide; needs a prior with a view
     # condition (the toy prior v2)

@@ -9,7 +9,7 @@ with **one t per group** of views (MVDream denoises the views of a group jointly
 prompt ``y`` replaced by the null prompt with probability ``p_uncond`` (classifier-free guidance training,
 Ho & Salimans 2022).
 
-**v2** (issue 28): :func:`world_data` turns a version-2 toy world into groups of both render kinds (each group's
+**v2**: :func:`world_data` turns a version-2 toy world into groups of both render kinds (each group's
 albedo views and, as a group of its own, its normal maps, with the kind as a condition) and each view's
 (fovy, look-at) condition; :func:`train_step` takes either batch. A v1 batch trains exactly as before.
 """

@@ -15,7 +15,7 @@ relies on:
   single-view prior of the "Ours + SD" ablation (paper Fig. "single-view vs. multi-view").
 
 The network (a 1.39M-parameter UNet, FiLM-modulated by ``emb = time + prompt + camera``) is in
-:mod:`artdeco_lite.toy.toy_unet`. The **v2 prior** (issue 28; config ``kinds = ("albedo", "normal")``,
+:mod:`artdeco_lite.toy.toy_unet`. The **v2 prior** (config ``kinds = ("albedo", "normal")``,
 ``view_condition = True``) also learns camera-space normal maps (a render-kind embedding) and zoom-in views (an MLP
 on each view's fovy and look-at point); ``predict_noise(..., kind="normal", view=...)``, or through
 ``prior.conditioned(kind, view)`` for the SDS code. The shipped prior is v1 and predicts exactly as before.

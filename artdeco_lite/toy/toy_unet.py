@@ -10,7 +10,7 @@ interface, saves and loads it). UNet layout (``channels = (32, 64, 96)``, 1.39M 
 
 Each residual block is FiLM-modulated (scale/shift) by ``emb = time + prompt + camera``.
 
-**v2 (DEPARTURE, issue 28: the prior sees geometry and the fine scale).** Two optional, zero-initialised terms of
+**v2 (DEPARTURE: the prior sees geometry and the fine scale).** Two optional, zero-initialised terms of
 ``emb``, off in the v1 config the shipped prior was trained with (no new modules, so v1 weights predict exactly
 as before):
 
@@ -53,7 +53,7 @@ class ToyPriorConfig:
     groups: int = 8  # GroupNorm groups
     use_camera: bool = True  # camera conditioning (False = camera-agnostic, like Stable Diffusion)
     cross_attention: bool = True  # 8x8 features attend to the prompt tokens
-    kinds: tuple[str, ...] = ("albedo",)  # v2 (issue 28): the render kinds learned, e.g. ("albedo", "normal"); with
+    kinds: tuple[str, ...] = ("albedo",)  # v2: the render kinds learned, e.g. ("albedo", "normal"); with
     # more than one, a zero-initialised kind embedding is added to emb (v1 = albedo only, no such module)
     view_condition: bool = False  # v2: a zero-initialised MLP on (fovy, look-at) added to emb, for zoom-in groups
 

@@ -9,7 +9,7 @@ albedo-only renders) from one random camera group (:func:`artdeco_lite.cameras.s
 ``render_res`` and area-downsampled to ``size`` (anti-aliasing; ``Guidance.encode_images`` does the same),
 on white (half the groups, like the trainer's renders) or on one random uniform colour per view.
 
-**Version 2** (``ToyWorldConfig(version=2)``, DEPARTURE, issue 28: the prior must see the geometry and the fine
+**Version 2** (``ToyWorldConfig(version=2)``, DEPARTURE: the prior must see the geometry and the fine
 scale the albedo-only 32 px renders hide). Every group is also rendered as a **camera-space normal map** from the
 same truth density with the renderer's normals (``render(..., normals=True)``: n = -grad sigma, (n + 1) / 2, on
 white), and each style x category gets ``zoom_groups_per_prompt`` extra **zoom-in groups**
@@ -65,7 +65,7 @@ class ToyWorldConfig:
     camera: dict = field(default_factory=dict)  # extra kwargs for sample_camera_group (default = official)
     styles: tuple = STYLES  # subset of ALL_STYLES to render (default: the prior's 8; the judge adds DISTRACTOR_STYLES)
     categories: tuple = CATEGORIES  # subset of categories to render (default: all)
-    version: int = 1  # 1: albedo renders (the shipped prior's data); 2: + normal maps and zoom-in groups (issue 28)
+    version: int = 1  # 1: albedo renders (the shipped prior's data); 2: + normal maps and zoom-in groups
     zoom_groups_per_prompt: int = 0  # v2: extra zoom-in groups per style x category (a v2 world's fine scale)
     zoom_range: tuple = (2.0, 3.0)  # v2: zoom factor range (tan(fovy / 2) divided by z ~ U(range))
 
