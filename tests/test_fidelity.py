@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 import torch
 
-from artdeco_lite import metrics
-from artdeco_lite.metrics import (colour_fidelity, histogram_overlap, normal_deviation_histogram, share_within,
-                                  surface_colours, surface_normals)
+from artdeco_lite import fidelity
+from artdeco_lite.fidelity import (colour_fidelity, histogram_overlap, normal_deviation_histogram, share_within,
+                                   surface_normals)
+from artdeco_lite.metrics import surface_colours
 
 SIZE = 32
 
@@ -66,7 +67,7 @@ def test_share_within_blocks_give_the_unblocked_answer(monkeypatch):
     a, b = torch.rand(500, 3, generator=g), torch.rand(300, 3, generator=g)
     brute = float(((a[:, None] - b[None]).norm(dim=-1).amin(1) <= 0.1).float().mean())
     assert share_within(a, b, 0.1) == brute
-    monkeypatch.setattr(metrics, "_CDIST_BLOCK", 7 * 300)  # 7 rows a block, the last one short
+    monkeypatch.setattr(fidelity, "_CDIST_BLOCK", 7 * 300)  # 7 rows a block, the last one short
     assert share_within(a, b, 0.1) == brute
     assert share_within(a[:0], b, 0.1) == 0.0
 

@@ -13,8 +13,8 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ..metrics import (carved_fraction, colour_fidelity, histogram_overlap, normal_deviation_histogram,
-                       speckle_energy, structure_scores, surface_colours, surface_detail, surface_normals,
+from ..fidelity import colour_fidelity, histogram_overlap, normal_deviation_histogram, surface_normals
+from ..metrics import (carved_fraction, speckle_energy, structure_scores, surface_colours, surface_detail,
                        texture_energy, texture_period, view_consistency)
 from .judge import style_score  # the toy judge's CLIP-score analogue (its one home: toy/judge.py)
 
